@@ -1,0 +1,147 @@
+"""Builds environments, the model and every role from a config.
+
+Single-process mode and the distributed runtime both call these functions, so a role is the
+same object wherever it runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from pabal.algo.dsac import DSACModel, DSACOptimizer
+from pabal.algo.networks import TanhGaussianPolicy
+from pabal.config import ConfigError, EnvConfig, TrainConfig
+from pabal.replay import ReplayBuffer
+from pabal.roles.actor import ActorRole
+from pabal.roles.buffer import BufferRole, SampleToInsertRatio
+from pabal.roles.evaluator import EvaluatorRole
+from pabal.roles.learner import LearnerRole
+from pabal.roles.parameter_owner import ParameterOwnerRole
+from pabal.transport.base import Transport
+
+# Gymnasium namespaces whose environments register when this module is imported.
+ENV_MODULES = {"pabal": "pabal.env"}
+
+
+def make_env(cfg: EnvConfig) -> gym.Env:
+    """A gymnasium env by id and kwargs, with Box spaces and the configured time limit."""
+    namespace = cfg.id.split("/")[0] if "/" in cfg.id else None
+    if namespace in ENV_MODULES:
+        importlib.import_module(ENV_MODULES[namespace])
+    try:
+        env = gym.make(cfg.id, max_episode_steps=cfg.max_episode_steps, **cfg.kwargs)
+    except gym.error.Error as exc:
+        raise ConfigError(f"env.id: cannot make {cfg.id!r}: {exc}") from None
+    except TypeError as exc:
+        raise ConfigError(f"env.kwargs: {cfg.id} rejects them: {exc}") from None
+    for name, space in (("observation", env.observation_space), ("action", env.action_space)):
+        if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+            env.close()
+            raise ConfigError(f"env.id: {cfg.id} needs a flat Box {name} space, has {space}")
+    return env
+
+
+def resolve_device(name: str) -> torch.device:
+    """`auto` picks CUDA where it exists; actors always stay on the CPU."""
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("run.device: cuda requested but torch sees no CUDA device")
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def space_dims(env: gym.Env) -> tuple[int, np.ndarray, np.ndarray]:
+    space = env.action_space
+    return (
+        env.observation_space.shape[0],
+        space.low.astype(np.float32),
+        space.high.astype(np.float32),
+    )
+
+
+def build_model(cfg: TrainConfig, env: gym.Env, device: torch.device) -> DSACModel:
+    torch.manual_seed(cfg.run.seed)
+    obs_dim, low, high = space_dims(env)
+    model = DSACModel(obs_dim, torch.from_numpy(low), torch.from_numpy(high), cfg.algo)
+    return model.to(device) if device.type != "cpu" else model
+
+
+def build_policy(cfg: TrainConfig, env: gym.Env) -> TanhGaussianPolicy:
+    """A CPU policy copy for an actor or the evaluator (weights arrive from the owner)."""
+    obs_dim, low, high = space_dims(env)
+    a = cfg.algo
+    return TanhGaussianPolicy(
+        obs_dim,
+        torch.from_numpy(low),
+        torch.from_numpy(high),
+        layers=a.hidden_layers,
+        units=a.hidden_units,
+        activation=a.activation,
+    )
+
+
+def build_actor(
+    cfg: TrainConfig, index: int, env: gym.Env, transport: Transport, num_buffers: int
+) -> ActorRole:
+    num_actors = cfg.topology.actors if cfg.mode != "single" else 1
+    return ActorRole(
+        index,
+        env,
+        build_policy(cfg, env),
+        transport,
+        num_buffers=num_buffers,
+        chunk_size=cfg.actor.chunk_size,
+        warmup_steps=cfg.buffer.warmup_steps // num_actors,
+        seed=cfg.run.seed + 1000 * (index + 1),
+    )
+
+
+def build_buffer(
+    cfg: TrainConfig, index: int, env: gym.Env, transport: Transport, num_buffers: int
+) -> BufferRole:
+    obs_dim, low, _ = space_dims(env)
+    b = cfg.buffer
+    replay = ReplayBuffer(max(b.capacity // num_buffers, 1), obs_dim, low.size)
+    limiter = SampleToInsertRatio(
+        b.samples_per_insert, max(b.min_fill // num_buffers, 1), b.ratio_tolerance / num_buffers
+    )
+    return BufferRole(index, replay, limiter, transport, seed=cfg.run.seed + 2000 * (index + 1))
+
+
+def build_learner(
+    cfg: TrainConfig, index: int, model: DSACModel, transport: Transport, num_buffers: int
+) -> LearnerRole:
+    return LearnerRole(
+        index,
+        model,
+        transport,
+        num_buffers=num_buffers,
+        batch_size=cfg.algo.batch_size,
+        seed=cfg.run.seed + 3000 * (index + 1),
+    )
+
+
+def build_owner(cfg: TrainConfig, model: DSACModel, transport: Transport) -> ParameterOwnerRole:
+    optimizer = DSACOptimizer(model, total_updates=cfg.budget.updates)
+    return ParameterOwnerRole(
+        model,
+        optimizer,
+        transport,
+        max_staleness=cfg.owner.max_staleness,
+        publish_interval=cfg.owner.publish_interval,
+    )
+
+
+def build_evaluator(cfg: TrainConfig, env: gym.Env, transport: Transport) -> EvaluatorRole:
+    return EvaluatorRole(
+        env,
+        build_policy(cfg, env),
+        transport,
+        episodes=cfg.eval.episodes,
+        best_of=cfg.eval.best_of,
+        seed=cfg.run.seed + 10_000_000,
+    )

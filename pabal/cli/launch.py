@@ -1,0 +1,84 @@
+"""`pabal-launch CONFIG`: start a training run described by a config file.
+
+Exit codes: 0 done, 2 bad config or command line, 130 interrupted (after a final checkpoint).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from pabal.config import ConfigError, TrainConfig, load_config
+
+EXIT_OK, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 2, 130
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="pabal-launch", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "config", type=Path, help="training config (YAML), e.g. configs/single.yaml"
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value, e.g. --set algo.gamma=0.98 (repeatable)",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run named by the config from its last checkpoint and saved config",
+    )
+    parser.add_argument("--dry-run", action="store_true", help="print the resolved config and exit")
+    return parser.parse_args(argv)
+
+
+def resolve(args: argparse.Namespace) -> TrainConfig:
+    cfg = load_config(args.config, args.overrides)
+    if args.resume:
+        from pabal.rundir import RunDir
+
+        cfg = RunDir.load_config(cfg.run.dir / cfg.run.name, args.overrides)
+    return cfg
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        cfg = resolve(args)
+        if args.dry_run:
+            from pabal.config import dump_config
+
+            print(dump_config(cfg), end="")
+            return EXIT_OK
+        return _train(cfg, args.resume)
+    except ConfigError as exc:
+        print(f"pabal-launch: error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+
+
+def _train(cfg: TrainConfig, resume: bool) -> int:
+    from pabal.rundir import RunDir
+    from pabal.single import SingleProcessTrainer
+
+    run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=resume)
+    run_dir.save_config(cfg)
+    trainer = SingleProcessTrainer(cfg, run_dir, resume=resume)
+    try:
+        summary = trainer.run()
+    finally:
+        trainer.close()
+    last = summary.evaluations[-1].score if summary.evaluations else float("nan")
+    print(
+        f"{'interrupted' if summary.interrupted else 'done'}: {summary.env_steps:,} env steps, "
+        f"{summary.updates:,} updates, {summary.episodes} episodes, last eval {last:.2f}; "
+        f"run directory {summary.run_dir}"
+    )
+    return EXIT_INTERRUPTED if summary.interrupted else EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,243 @@
+"""Typed training configuration: YAML in, validated frozen objects out.
+
+Every model rejects unknown keys, so a typo fails loudly with the key path instead of being
+ignored. Defaults are the paper's Table 2; values the paper does not give say where they come
+from. `load_config` is the single entry point; `ConfigError` carries one printable line.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class Strict(BaseModel):
+    """Base for every config section: unknown keys are errors; objects are immutable."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class LrSchedule(Strict):
+    """Cosine annealing from `start` to `end` over the run's update budget (Table 2)."""
+
+    start: float = Field(gt=0)
+    end: float = Field(ge=0)
+
+    @model_validator(mode="after")
+    def _end_not_above_start(self) -> LrSchedule:
+        if self.end > self.start:
+            raise ValueError(f"end ({self.end}) must not exceed start ({self.start})")
+        return self
+
+
+class EnvConfig(Strict):
+    """Any gymnasium environment with Box observation and action spaces."""
+
+    id: str = "Pendulum-v1"
+    kwargs: dict[str, Any] = Field(default_factory=dict)
+    # Table 2: max steps per episode. Applied as a TimeLimit (truncation, which bootstraps).
+    max_episode_steps: int = Field(default=1000, ge=1)
+
+
+class AlgoConfig(Strict):
+    """DSAC hyperparameters; defaults from Table 2 of the paper unless noted."""
+
+    name: Literal["dsac", "dsac-t"] = "dsac"
+    hidden_layers: int = Field(default=5, ge=1, le=16)
+    hidden_units: int = Field(default=256, ge=1)
+    activation: Literal["gelu", "relu", "tanh", "elu", "silu"] = "gelu"
+    adam_betas: tuple[float, float] = (0.9, 0.999)
+    actor_lr: LrSchedule = LrSchedule(start=5e-5, end=5e-6)
+    critic_lr: LrSchedule = LrSchedule(start=1e-4, end=1e-5)
+    alpha_lr: LrSchedule = LrSchedule(start=5e-5, end=5e-6)
+    gamma: float = Field(default=0.99, gt=0, le=1)
+    tau: float = Field(default=0.001, gt=0, le=1)
+    # Update delay m: policy, alpha and target networks are updated every m iterations.
+    delay: int = Field(default=2, ge=1)
+    # Rewards are divided by this before learning. The paper's "reward scale 5" matches the
+    # DSAC-v1 code's reward_scale=0.2 multiplier.
+    reward_scale: float = Field(default=5.0, gt=0)
+    # Not in the paper: 256 is DSAC-v1's batch size.
+    batch_size: int = Field(default=256, ge=1)
+    # Not in the paper: DSAC-v1's TD bound b = 10 (dsac only; dsac-t adapts it to 3 x mean std).
+    td_bound: float = Field(default=10.0, gt=0)
+    init_alpha: float = Field(default=1.0, gt=0)
+    # Target entropy; None means -|A|.
+    target_entropy: float | None = None
+    # Floor of the critic's standard deviation, which keeps the loss's 1/sigma^2 finite.
+    min_std: float = Field(default=0.1, gt=0)
+    # bf16 autocast on the learner's forward passes (CPU AMX or CUDA); weights stay fp32.
+    precision: Literal["fp32", "bf16"] = "fp32"
+
+
+class BufferConfig(Strict):
+    """Replay buffer and flow control."""
+
+    # Not in the paper: DSAC-v1 keeps 500,000 transitions; this is the total over all buffers.
+    capacity: int = Field(default=1_000_000, ge=1)
+    # Learners wait until this many transitions are stored (DSAC-v1: 2,000).
+    min_fill: int = Field(default=10_000, ge=1)
+    # Actors take uniform random actions for their first warmup_steps env steps.
+    warmup_steps: int = Field(default=10_000, ge=0)
+    # Sampled transitions per inserted transition (Reverb's SampleToInsertRatio); with batch
+    # 256 and one update per env step this is 256. None disables the limiter.
+    samples_per_insert: float | None = Field(default=256.0, gt=0)
+    # How far (in sampled transitions) the ratio may drift before a side is blocked.
+    ratio_tolerance: float = Field(default=25_600.0, gt=0)
+
+
+class ActorConfig(Strict):
+    """How actors ship experience."""
+
+    # Transitions per message to a buffer (an episode's end always flushes).
+    chunk_size: int = Field(default=32, ge=1)
+
+
+class OwnerConfig(Strict):
+    """How the parameter owner treats gradients and broadcasts weights."""
+
+    # Broadcast weights every k applied updates.
+    publish_interval: int = Field(default=1, ge=1)
+    # Drop gradients computed on weights more than this many versions old (counted).
+    max_staleness: int = Field(default=32, ge=0)
+
+
+class TopologyConfig(Strict):
+    """Process counts of the PABAL architecture (Table 2: 6 actors, 4 buffers, 6 learners)."""
+
+    actors: int = Field(default=6, ge=1)
+    buffers: int = Field(default=4, ge=1)
+    learners: int = Field(default=6, ge=1)
+
+
+class EvalConfig(Strict):
+    """Deterministic (mean-action) evaluation: the paper's best 3 of 5 every 20,000 updates."""
+
+    interval_updates: int = Field(default=20_000, ge=1)
+    episodes: int = Field(default=5, ge=1)
+    best_of: int = Field(default=3, ge=1)
+
+    @model_validator(mode="after")
+    def _best_of_at_most_episodes(self) -> EvalConfig:
+        if self.best_of > self.episodes:
+            raise ValueError(f"best_of ({self.best_of}) exceeds episodes ({self.episodes})")
+        return self
+
+
+class BudgetConfig(Strict):
+    """Training stops at whichever budget is reached first."""
+
+    updates: int = Field(default=1_000_000, ge=1)
+    env_steps: int | None = Field(default=None, ge=1)
+
+
+class RunConfig(Strict):
+    """Where the run writes and how it is seeded and placed."""
+
+    name: str = Field(default="pabal", pattern=r"^[A-Za-z0-9._-]+$")
+    dir: Path = Path("runs")
+    seed: int = Field(default=0, ge=0)
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    # Torch intra-op threads per process; 1 lets several roles share a machine's cores.
+    threads: int = Field(default=1, ge=1)
+    checkpoint_interval_updates: int = Field(default=10_000, ge=1)
+    log_interval_updates: int = Field(default=1_000, ge=1)
+    # Checkpoints kept on disk, newest first.
+    keep_checkpoints: int = Field(default=3, ge=1)
+    progress: bool = True
+
+
+class TrainConfig(Strict):
+    """The whole training configuration."""
+
+    mode: Literal["single"] = "single"
+    run: RunConfig = RunConfig()
+    env: EnvConfig = EnvConfig()
+    algo: AlgoConfig = AlgoConfig()
+    buffer: BufferConfig = BufferConfig()
+    actor: ActorConfig = ActorConfig()
+    owner: OwnerConfig = OwnerConfig()
+    topology: TopologyConfig = TopologyConfig()
+    eval: EvalConfig = EvalConfig()
+    budget: BudgetConfig = BudgetConfig()
+
+
+class ConfigError(Exception):
+    """A configuration problem, printable as one line: source, key path, what was expected."""
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> TrainConfig:
+    """Read a YAML file (or the defaults when path is None), apply `--set` overrides, validate."""
+    source = str(path) if path is not None else "<defaults>"
+    data = _read_yaml(Path(path)) if path is not None else {}
+    for item in overrides:
+        _apply_override(data, item, source)
+    return validate_config(data, source)
+
+
+def validate_config(data: dict[str, Any], source: str = "<config>") -> TrainConfig:
+    """Validate a plain mapping; raise ConfigError naming the first offending key."""
+    try:
+        return TrainConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"{source}: {_first_error(exc)}") from None
+
+
+def dump_config(config: TrainConfig) -> str:
+    """The resolved config as YAML, suitable for `load_config` (saved in every run directory)."""
+    return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "syntax error"
+        raise ConfigError(f"{path}: invalid YAML{where}: {problem}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    return data
+
+
+def _apply_override(data: dict[str, Any], item: str, source: str) -> None:
+    """Apply one `dotted.key=value`; the value is parsed as YAML (so 1e-4, true, [1, 2] work)."""
+    key, sep, raw = item.partition("=")
+    if not sep or not key:
+        raise ConfigError(f"--set {item}: expected dotted.key=value")
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError:
+        raise ConfigError(f"--set {item}: value is not valid YAML") from None
+    node = data
+    parts = key.split(".")
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"--set {item}: {part} is not a section in {source}")
+        node = child
+    node[parts[-1]] = value
+
+
+def _first_error(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"]) or "<top>"
+    if err["type"] == "extra_forbidden":
+        return f"{loc}: unknown key"
+    got = err.get("input")
+    shown = repr(got) if not isinstance(got, dict) else "a mapping"
+    if len(shown) > 60:
+        shown = shown[:57] + "..."
+    return f"{loc}: {err['msg'].lower()} (got {shown})"

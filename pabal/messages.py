@@ -1,0 +1,85 @@
+"""What flows between roles. Frozen dataclasses of numpy arrays and plain numbers.
+
+The in-process transport passes these objects as they are; the Zenoh transport encodes them
+with msgpack (arrays as raw bytes with dtype and shape) under `SCHEMA_VERSION`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Generic, NamedTuple, TypeVar
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+
+A = TypeVar("A")
+
+
+class Batch(NamedTuple, Generic[A]):
+    """A sampled minibatch; `terminated` is 1.0 where the episode really ended (no bootstrap)."""
+
+    obs: A
+    action: A
+    reward: A
+    next_obs: A
+    terminated: A
+
+
+@dataclass(frozen=True)
+class TransitionChunk:
+    """Consecutive transitions from one actor, inserted into a buffer as one message."""
+
+    actor: int
+    obs: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    next_obs: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.reward)
+
+
+@dataclass(frozen=True)
+class GradientMessage:
+    """Flat gradients from a learner, tagged with the weight version they were computed on."""
+
+    learner: int
+    version: int
+    critic: np.ndarray
+    policy: np.ndarray | None
+    log_alpha: np.ndarray | None
+    batch_mean_std: np.ndarray
+    stats: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class WeightsMessage:
+    """Flat weight vectors by group, stamped with the owner's version (its update count)."""
+
+    version: int
+    groups: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class EpisodeMessage:
+    """One finished training episode, for logs and the monitor."""
+
+    actor: int
+    env_steps: int
+    episode_return: float
+    length: int
+    outcome: str = ""
+
+
+@dataclass(frozen=True)
+class EvalMessage:
+    """An evaluation of the weights at `version`: the paper's mean of the best k of n returns."""
+
+    version: int
+    env_steps: int
+    returns: tuple[float, ...]
+    score: float
+    outcomes: tuple[str, ...] = ()

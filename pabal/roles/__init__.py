@@ -1,0 +1,1 @@
+"""The PABAL roles: actor, buffer, learner, parameter owner and evaluator, one class per file."""

@@ -1,0 +1,130 @@
+"""Actor: runs one environment with a copy of the policy and ships transitions to buffers."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from pabal.algo.networks import TanhGaussianPolicy
+from pabal.messages import EpisodeMessage, TransitionChunk, WeightsMessage
+from pabal.transport.base import Channel, Transport
+
+
+class ActorRole:
+    """select_action / observe / update, plus `step` = one env step (Acme's Actor, with a loop)."""
+
+    def __init__(
+        self,
+        index: int,
+        env: gym.Env,
+        policy: TanhGaussianPolicy,
+        transport: Transport,
+        *,
+        num_buffers: int,
+        chunk_size: int,
+        warmup_steps: int,
+        seed: int,
+    ) -> None:
+        self.index = index
+        self.env = env
+        self.policy = policy
+        self.transport = transport
+        self.num_buffers = num_buffers
+        self.chunk_size = chunk_size
+        self.warmup_steps = warmup_steps
+        self.rng = np.random.default_rng(seed)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.version = -1
+        self.env_steps = 0
+        self.episodes = 0
+        self._next_buffer = index % num_buffers
+        self._chunk: list[tuple[np.ndarray, ...]] = []
+        self._episode_return = 0.0
+        self._episode_length = 0
+        obs, _ = env.reset(seed=seed)
+        self._obs = np.asarray(obs, np.float32)
+        self._weights = transport.subscribe(Channel.POLICY)
+
+    def select_action(self, obs: np.ndarray) -> np.ndarray:
+        """Uniform random during warm-up, then a sample of pi(.|s)."""
+        space = self.env.action_space
+        if self.env_steps < self.warmup_steps or self.version < 0:
+            return self.rng.uniform(space.low, space.high).astype(np.float32)
+        with torch.no_grad():
+            action, _ = self.policy.sample(torch.as_tensor(obs)[None], self.generator)
+        return action[0].numpy()
+
+    def observe(
+        self,
+        action: np.ndarray,
+        next_obs: np.ndarray,
+        reward: float,
+        terminated: bool,
+        truncated: bool,
+        info: dict[str, Any],
+    ) -> None:
+        """Record one transition; ship a chunk when full or when the episode ends."""
+        self._chunk.append((self._obs, action, reward, next_obs, terminated, truncated))
+        self.env_steps += 1
+        self._episode_return += float(reward)
+        self._episode_length += 1
+        if len(self._chunk) >= self.chunk_size or terminated or truncated:
+            self.flush()
+        if terminated or truncated:
+            self._end_episode(info)
+        else:
+            self._obs = next_obs
+
+    def update(self) -> None:
+        """Take the newest policy weights, if newer than ours."""
+        received: list[WeightsMessage] = self._weights.drain()
+        if received and received[-1].version > self.version:
+            latest = received[-1]
+            self.policy_load(latest.groups["policy"])
+            self.version = latest.version
+
+    def policy_load(self, flat: np.ndarray) -> None:
+        with torch.no_grad():
+            torch.nn.utils.vector_to_parameters(torch.from_numpy(flat), self.policy.parameters())
+
+    def step(self) -> bool:
+        self.update()
+        action = self.select_action(self._obs)
+        next_obs, reward, terminated, truncated, info = self.env.step(action)
+        self.observe(action, np.asarray(next_obs, np.float32), reward, terminated, truncated, info)
+        return True
+
+    def flush(self) -> None:
+        """Send what is buffered to the next buffer (round-robin)."""
+        if not self._chunk:
+            return
+        obs, action, reward, next_obs, term, trunc = zip(*self._chunk, strict=True)
+        chunk = TransitionChunk(
+            actor=self.index,
+            obs=np.asarray(obs, np.float32),
+            action=np.asarray(action, np.float32),
+            reward=np.asarray(reward, np.float32),
+            next_obs=np.asarray(next_obs, np.float32),
+            terminated=np.asarray(term, np.uint8),
+            truncated=np.asarray(trunc, np.uint8),
+        )
+        self.transport.publish(Channel.TRANSITIONS, chunk, index=self._next_buffer)
+        self._next_buffer = (self._next_buffer + 1) % self.num_buffers
+        self._chunk = []
+
+    def _end_episode(self, info: dict[str, Any]) -> None:
+        self.episodes += 1
+        message = EpisodeMessage(
+            actor=self.index,
+            env_steps=self.env_steps,
+            episode_return=self._episode_return,
+            length=self._episode_length,
+            outcome=str(info.get("outcome", "")),
+        )
+        self.transport.publish(Channel.EPISODES, message)
+        self._episode_return, self._episode_length = 0.0, 0
+        obs, _ = self.env.reset()
+        self._obs = np.asarray(obs, np.float32)

@@ -1,0 +1,80 @@
+"""Evaluator: deterministic episodes on the latest policy, scored as the paper does."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from pabal.algo.networks import TanhGaussianPolicy
+from pabal.messages import EvalMessage, WeightsMessage
+from pabal.transport.base import Channel, Transport
+
+
+def best_k_mean(returns: list[float], k: int) -> float:
+    """The paper's statistic: the average return of the best k episodes."""
+    return float(np.mean(sorted(returns, reverse=True)[:k]))
+
+
+class EvaluatorRole:
+    """Runs `episodes` mean-action episodes and publishes the best-`best_of` average."""
+
+    def __init__(
+        self,
+        env: gym.Env,
+        policy: TanhGaussianPolicy,
+        transport: Transport,
+        *,
+        episodes: int,
+        best_of: int,
+        seed: int,
+    ) -> None:
+        self.env = env
+        self.policy = policy
+        self.transport = transport
+        self.episodes = episodes
+        self.best_of = best_of
+        self.seed = seed
+        self.version = -1
+        self.evaluations = 0
+        self._weights = transport.subscribe(Channel.POLICY)
+
+    def update(self) -> None:
+        received: list[WeightsMessage] = self._weights.drain()
+        if received and received[-1].version > self.version:
+            flat = torch.from_numpy(received[-1].groups["policy"])
+            with torch.no_grad():
+                torch.nn.utils.vector_to_parameters(flat, self.policy.parameters())
+            self.version = received[-1].version
+
+    def evaluate(self, env_steps: int) -> EvalMessage:
+        """Evaluate the newest weights received; seeds differ per evaluation, fixed per run."""
+        self.update()
+        returns, outcomes = [], []
+        for episode in range(self.episodes):
+            seed = self.seed + 10_000 * self.evaluations + episode
+            total, outcome = self._run_episode(seed)
+            returns.append(total)
+            outcomes.append(outcome)
+        self.evaluations += 1
+        message = EvalMessage(
+            version=self.version,
+            env_steps=env_steps,
+            returns=tuple(returns),
+            score=best_k_mean(returns, self.best_of),
+            outcomes=tuple(outcomes),
+        )
+        self.transport.publish(Channel.EVAL, message)
+        return message
+
+    def _run_episode(self, seed: int) -> tuple[float, str]:
+        obs, _ = self.env.reset(seed=seed)
+        total, done, info = 0.0, False, {}
+        while not done:
+            with torch.no_grad():
+                obs_t = torch.as_tensor(np.asarray(obs, np.float32))[None]
+                action = self.policy.mean_action(obs_t)[0].numpy()
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total += float(reward)
+            done = terminated or truncated
+        return total, str(info.get("outcome", ""))

@@ -1,0 +1,85 @@
+"""Learner: fetches batches from buffers and turns them into DSAC gradients."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from pabal.algo.dsac import DSACModel, compute_gradients
+from pabal.messages import Batch, GradientMessage, WeightsMessage
+from pabal.transport.base import Channel, Transport
+
+
+class LearnerRole:
+    """Computes gradients against the newest weights it holds; never changes weights itself.
+
+    In one process the learner may share the parameter owner's model: the owner then bumps the
+    model's version as it updates, so the learner sees no newer weights to load.
+    """
+
+    def __init__(
+        self,
+        index: int,
+        model: DSACModel,
+        transport: Transport,
+        *,
+        num_buffers: int,
+        batch_size: int,
+        seed: int,
+    ) -> None:
+        self.index = index
+        self.model = model
+        self.transport = transport
+        self.num_buffers = num_buffers
+        self.batch_size = batch_size
+        self.device = model.log_alpha.device
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        self.steps = 0
+        self.starved = 0
+        self._next_buffer = index % num_buffers
+        self._weights = transport.subscribe(Channel.WEIGHTS)
+
+    def update(self) -> None:
+        received: list[WeightsMessage] = self._weights.drain()
+        if received and received[-1].version > self.model.version:
+            latest = received[-1]
+            groups = {g: torch.from_numpy(v) for g, v in latest.groups.items()}
+            self.model.load_weights(groups, latest.version)
+
+    def step(self) -> bool:
+        """One batch -> one gradient message; False when no buffer had a batch to give."""
+        self.update()
+        batch = self._fetch()
+        if batch is None:
+            self.starved += 1
+            return False
+        grads = compute_gradients(self.model, self._to_torch(batch), self.generator)
+        self.transport.publish(Channel.GRADIENTS, self._message(grads))
+        self.steps += 1
+        return True
+
+    def _fetch(self) -> Batch[np.ndarray] | None:
+        for _ in range(self.num_buffers):
+            index = self._next_buffer
+            self._next_buffer = (self._next_buffer + 1) % self.num_buffers
+            batch = self.transport.request(Channel.BATCH, index, self.batch_size)
+            if batch is not None:
+                return batch
+        return None
+
+    def _to_torch(self, batch: Batch[np.ndarray]) -> Batch[torch.Tensor]:
+        return Batch(*(torch.from_numpy(np.ascontiguousarray(x)).to(self.device) for x in batch))
+
+    def _message(self, grads) -> GradientMessage:
+        def host(t: torch.Tensor | None) -> np.ndarray | None:
+            return None if t is None else t.detach().cpu().numpy()
+
+        return GradientMessage(
+            learner=self.index,
+            version=grads.version,
+            critic=host(grads.critic),
+            policy=host(grads.policy),
+            log_alpha=host(grads.log_alpha),
+            batch_mean_std=host(grads.batch_mean_std),
+            stats=grads.stats,
+        )

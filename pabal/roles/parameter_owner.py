@@ -1,0 +1,95 @@
+"""Parameter owner: the one place weights change. Applies gradients, broadcasts versions."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from pabal.algo.dsac import DSACModel, DSACOptimizer, Gradients
+from pabal.messages import GradientMessage, WeightsMessage
+from pabal.transport.base import Channel, Transport
+
+
+class ParameterOwnerRole:
+    """Applies gradients in arrival order; drops those computed on weights too old to trust."""
+
+    def __init__(
+        self,
+        model: DSACModel,
+        optimizer: DSACOptimizer,
+        transport: Transport,
+        *,
+        max_staleness: int,
+        publish_interval: int,
+    ) -> None:
+        self.model = model
+        self.optimizer = optimizer
+        self.transport = transport
+        self.max_staleness = max_staleness
+        self.publish_interval = publish_interval
+        self.stale_dropped = 0
+        self.last_stats: dict[str, float] = {}
+        self._inbox = transport.subscribe(Channel.GRADIENTS)
+
+    @property
+    def version(self) -> int:
+        return self.model.version
+
+    def step(self) -> bool:
+        """Apply every gradient that has arrived; publish weights every `publish_interval`."""
+        messages: list[GradientMessage] = self._inbox.drain()
+        for msg in messages:
+            self.apply(msg)
+        return bool(messages)
+
+    def apply(self, msg: GradientMessage) -> bool:
+        if self.version - msg.version > self.max_staleness:
+            self.stale_dropped += 1
+            return False
+        self.optimizer.apply(_to_gradients(msg, self.model.log_alpha.device))
+        self.last_stats = msg.stats
+        if self.version % self.publish_interval == 0:
+            self.publish()
+        return True
+
+    def publish(self) -> None:
+        """Broadcast the current weights (all groups to learners, the policy to actors)."""
+        if self.transport.wanted(Channel.WEIGHTS):
+            self.transport.publish(Channel.WEIGHTS, self.get_variables(DSACModel.GROUPS))
+        if self.transport.wanted(Channel.POLICY):
+            self.transport.publish(Channel.POLICY, self.get_variables(("policy",)))
+
+    def get_variables(self, groups: tuple[str, ...]) -> WeightsMessage:
+        """A copy of the requested weight groups at the current version."""
+        weights = self.model.weights(groups)
+        copies = {g: w.detach().cpu().numpy().copy() for g, w in weights.items()}
+        return WeightsMessage(version=self.version, groups=copies)
+
+    def save(self) -> dict[str, Any]:
+        return {
+            "version": self.version,
+            "weights": {g: w.detach().cpu().clone() for g, w in self.model.weights().items()},
+            "optimizer": self.optimizer.state_dict(),
+            "stale_dropped": self.stale_dropped,
+        }
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.model.load_weights(state["weights"], int(state["version"]))
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.stale_dropped = int(state["stale_dropped"])
+
+
+def _to_gradients(msg: GradientMessage, device: torch.device) -> Gradients:
+    def dev(a: np.ndarray | None) -> torch.Tensor | None:
+        return None if a is None else torch.from_numpy(a).to(device)
+
+    return Gradients(
+        version=msg.version,
+        critic=dev(msg.critic),
+        policy=dev(msg.policy),
+        log_alpha=dev(msg.log_alpha),
+        batch_mean_std=dev(msg.batch_mean_std),
+        stats=msg.stats,
+    )

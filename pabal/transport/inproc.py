@@ -1,0 +1,62 @@
+"""In-process transport: bounded deques and direct calls, for single-process mode and tests."""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from collections.abc import Callable
+from typing import Any
+
+from pabal.transport.base import Channel
+
+# Only the newest weights matter: older ones in a queue are superseded, not lost.
+KEEP_LAST = {Channel.WEIGHTS: 1, Channel.POLICY: 1}
+
+
+class InProcSubscription:
+    """A bounded queue; when full, the oldest message is dropped and counted."""
+
+    def __init__(self, channel: Channel, maxlen: int, counts: Counter[str]) -> None:
+        self.channel = channel
+        self.queue: deque = deque(maxlen=maxlen)
+        self._counts = counts
+
+    def put(self, message: Any) -> None:
+        if len(self.queue) == self.queue.maxlen and self.channel not in KEEP_LAST:
+            self._counts[f"dropped/{self.channel.value}"] += 1
+        self.queue.append(message)
+
+    def drain(self, limit: int | None = None) -> list:
+        n = len(self.queue) if limit is None else min(limit, len(self.queue))
+        return [self.queue.popleft() for _ in range(n)]
+
+
+class InProcTransport:
+    """Every role of one process shares one instance; messages are passed by reference."""
+
+    def __init__(self, queue_size: int = 1024) -> None:
+        self.queue_size = queue_size
+        self._subs: dict[tuple[Channel, int | None], list[InProcSubscription]] = {}
+        self._handlers: dict[tuple[Channel, int], Callable[[Any], Any]] = {}
+        self._counts: Counter[str] = Counter()
+
+    def subscribe(self, channel: Channel, index: int | None = None) -> InProcSubscription:
+        sub = InProcSubscription(channel, KEEP_LAST.get(channel, self.queue_size), self._counts)
+        self._subs.setdefault((channel, index), []).append(sub)
+        return sub
+
+    def publish(self, channel: Channel, message: Any, index: int | None = None) -> None:
+        for sub in self._subs.get((channel, index), ()):
+            sub.put(message)
+
+    def wanted(self, channel: Channel) -> bool:
+        return any(c is channel and subs for (c, _), subs in self._subs.items())
+
+    def serve(self, channel: Channel, index: int, handler: Callable[[Any], Any]) -> None:
+        self._handlers[(channel, index)] = handler
+
+    def request(self, channel: Channel, index: int, payload: Any) -> Any | None:
+        handler = self._handlers.get((channel, index))
+        return None if handler is None else handler(payload)
+
+    def counters(self) -> dict[str, int]:
+        return dict(self._counts)

@@ -1,0 +1,105 @@
+"""Config: the paper's defaults, strict validation, overrides, and one-line errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pabal.cli.launch import main
+from pabal.config import ConfigError, TrainConfig, dump_config, load_config
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_defaults_are_table_2():
+    cfg = TrainConfig()
+    a = cfg.algo
+    assert (a.hidden_layers, a.hidden_units, a.activation) == (5, 256, "gelu")
+    assert a.adam_betas == (0.9, 0.999)
+    assert (a.actor_lr.start, a.actor_lr.end) == (5e-5, 5e-6)
+    assert (a.critic_lr.start, a.critic_lr.end) == (1e-4, 1e-5)
+    assert (a.alpha_lr.start, a.alpha_lr.end) == (5e-5, 5e-6)
+    assert (a.gamma, a.tau, a.delay, a.reward_scale) == (0.99, 0.001, 2, 5.0)
+    assert cfg.env.max_episode_steps == 1000
+    t = cfg.topology
+    assert (t.actors, t.buffers, t.learners) == (6, 4, 6)
+    assert cfg.run.device == "auto"
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "configs").glob("*.yaml")), ids=lambda p: p.name)
+def test_shipped_configs_validate(path):
+    load_config(path)
+
+
+def test_round_trip(tmp_path):
+    cfg = load_config(REPO / "configs" / "single.yaml")
+    saved = tmp_path / "c.yaml"
+    saved.write_text(dump_config(cfg))
+    assert load_config(saved) == cfg
+
+
+def test_overrides_are_typed(tmp_path):
+    cfg = load_config(None, ["algo.gamma=0.98", "algo.name=dsac-t", "run.progress=false"])
+    assert cfg.algo.gamma == 0.98 and cfg.algo.name == "dsac-t" and cfg.run.progress is False
+    cfg = load_config(None, ["algo.actor_lr={start: 1e-3, end: 1e-4}"])
+    assert cfg.algo.actor_lr.end == 1e-4
+
+
+BAD = [
+    ("algo:\n  gama: 0.9\n", "algo.gama: unknown key"),
+    ("algo:\n  gamma: high\n", "algo.gamma"),
+    ("algo:\n  gamma: 1.5\n", "algo.gamma"),
+    ("algo:\n  name: ppo\n", "algo.name"),
+    ("topology:\n  actors: 0\n", "topology.actors"),
+    ("eval:\n  episodes: 2\n  best_of: 3\n", "eval: value error, best_of (3) exceeds episodes"),
+    ("algo:\n  actor_lr: {start: 1e-5, end: 1e-4}\n", "algo.actor_lr"),
+    ("run:\n  name: 'a b'\n", "run.name"),
+    ("env: [1, 2]\n", "env"),
+    ("- a\n- b\n", "expected a mapping"),
+    ("algo: {gamma: 0.9\n", "invalid YAML"),
+]
+
+
+@pytest.mark.parametrize(("text", "expected"), BAD)
+def test_bad_config_names_the_key(tmp_path, text, expected):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    message = str(err.value)
+    assert message.startswith(str(path)) and expected in message
+    assert "\n" not in message
+
+
+def test_missing_file():
+    with pytest.raises(ConfigError, match="file not found"):
+        load_config("/nonexistent/pabal.yaml")
+
+
+@pytest.mark.parametrize("item", ["noequals", "=3", "run.name.x=1"])
+def test_bad_override(item):
+    with pytest.raises(ConfigError):
+        load_config(None, [item])
+
+
+def test_cli_bad_config_exits_2_with_one_line(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("algo:\n  hidden_units: -4\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "pabal.cli.launch", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "algo.hidden_units" in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+def test_cli_dry_run_prints_resolved_config(tmp_path, capsys):
+    assert main([str(REPO / "configs" / "single.yaml"), "--dry-run", "--set", "algo.tau=0.01"]) == 0
+    assert "tau: 0.01" in capsys.readouterr().out

@@ -1,0 +1,90 @@
+"""Replay ring buffer and the sample-to-insert ratio limiter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pabal.messages import TransitionChunk
+from pabal.replay import ReplayBuffer
+from pabal.roles.buffer import SampleToInsertRatio
+
+
+def chunk(start: int, n: int, obs_dim: int = 3, act_dim: int = 2) -> TransitionChunk:
+    ids = np.arange(start, start + n, dtype=np.float32)
+    return TransitionChunk(
+        actor=0,
+        obs=np.repeat(ids[:, None], obs_dim, 1),
+        action=np.repeat(ids[:, None], act_dim, 1),
+        reward=ids,
+        next_obs=np.repeat(ids[:, None] + 0.5, obs_dim, 1),
+        terminated=(ids % 7 == 0).astype(np.uint8),
+        truncated=(ids % 5 == 0).astype(np.uint8),
+    )
+
+
+def test_wrap_around_keeps_the_newest():
+    buf = ReplayBuffer(10, 3, 2)
+    buf.add(chunk(0, 7))
+    buf.add(chunk(7, 7))
+    assert len(buf) == 10 and buf.inserted == 14 and buf.cursor == 4
+    assert sorted(buf.reward.tolist()) == list(range(4, 14))
+    # every stored row is internally consistent after wrapping
+    assert np.all(buf.obs[:, 0] == buf.reward)
+    assert np.all(buf.next_obs[:, 0] == buf.reward + 0.5)
+    assert np.all(buf.terminated == (buf.reward % 7 == 0))
+    assert np.all(buf.truncated == (buf.reward % 5 == 0))
+
+
+def test_chunk_larger_than_capacity():
+    buf = ReplayBuffer(4, 3, 2)
+    buf.add(chunk(0, 11))
+    assert sorted(buf.reward.tolist()) == [7, 8, 9, 10] and buf.inserted == 11
+
+
+def test_sample_is_uniform_over_filled_part():
+    buf = ReplayBuffer(100, 3, 2)
+    buf.add(chunk(0, 20))
+    batch = buf.sample(20_000, np.random.default_rng(0))
+    assert set(np.unique(batch.reward).tolist()) == set(range(20))
+    counts = np.bincount(batch.reward.astype(int))
+    assert counts.min() > 800 and counts.max() < 1200
+    assert batch.terminated.dtype == np.float32
+    assert np.all(batch.obs[:, 0] == batch.reward)
+
+
+def test_empty_sample_raises():
+    with pytest.raises(ValueError):
+        ReplayBuffer(4, 3, 2).sample(1, np.random.default_rng())
+
+
+@pytest.mark.parametrize(("obs_dim", "act_dim"), [(3, 1), (56, 2), (376, 17)])
+def test_memory_per_transition_within_10_percent_of_raw(obs_dim, act_dim):
+    buf = ReplayBuffer(1000, obs_dim, act_dim)
+    raw = 4 * (2 * obs_dim + act_dim + 1 + 2)  # obs, next obs, action, reward, two flags
+    assert buf.nbytes / 1000 <= 1.1 * raw
+
+
+def test_state_round_trip():
+    buf = ReplayBuffer(10, 3, 2)
+    buf.add(chunk(0, 13))
+    other = ReplayBuffer(10, 3, 2)
+    other.restore(buf.state())
+    assert other.cursor == buf.cursor and other.inserted == buf.inserted
+    assert np.array_equal(other.obs, buf.obs)
+
+
+def test_ratio_limiter_tracks_samples_per_insert():
+    limiter = SampleToInsertRatio(samples_per_insert=4, min_size=10, tolerance=8)
+    assert not limiter.can_sample(inserted=9, sampled=0, n=1)
+    assert limiter.can_sample(inserted=10, sampled=0, n=8)  # tolerance allows a small lead
+    assert not limiter.can_sample(inserted=10, sampled=0, n=9)
+    assert limiter.can_sample(inserted=12, sampled=8, n=8)  # 2 inserts earn 8 samples
+    assert limiter.can_insert(inserted=12, sampled=0)
+    assert not limiter.can_insert(inserted=13, sampled=0)  # 12 samples owed > tolerance 8
+
+
+def test_ratio_limiter_disabled_only_checks_min_size():
+    limiter = SampleToInsertRatio(samples_per_insert=None, min_size=5, tolerance=1)
+    assert not limiter.can_sample(4, 0, 1)
+    assert limiter.can_sample(5, 10**9, 256)

@@ -1,0 +1,116 @@
+"""Single-process mode end to end: training, checkpoints, resume, determinism, Ctrl-C."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+import torch
+
+from pabal.checkpoint import load_latest
+from pabal.cli.launch import main
+from pabal.config import ConfigError, dump_config
+from pabal.rundir import RunDir
+from pabal.single import SingleProcessTrainer
+
+
+def train(cfg, resume=False):
+    run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=resume)
+    run_dir.save_config(cfg)
+    trainer = SingleProcessTrainer(cfg, run_dir, resume=resume)
+    try:
+        return trainer.run(), trainer
+    finally:
+        trainer.close()
+
+
+def metric_rows(cfg) -> list[tuple[str, ...]]:
+    with open(cfg.run.dir / cfg.run.name / "metrics.csv") as f:
+        return [tuple(row[1:]) for row in csv.reader(f)][1:]  # drop wall time
+
+
+def test_trains_and_writes_run_directory(tiny):
+    cfg = tiny()
+    summary, trainer = train(cfg)
+    root = cfg.run.dir / cfg.run.name
+    assert summary.env_steps == 300 and summary.updates > 100
+    assert (root / "config.yaml").read_text() == dump_config(cfg)
+    names = {row[2] for row in metric_rows(cfg)}
+    assert {"actor/episode_return", "learner/critic_loss", "eval/score", "buffer/size"} <= names
+    state = load_latest(root / "checkpoints")
+    assert state["owner"]["version"] == summary.updates
+    weights = state["owner"]["weights"]
+    assert torch.equal(weights["policy"], trainer.model.flat["policy"].data.detach())
+    assert summary.evaluations[-1].version == summary.updates
+
+
+def test_same_seed_same_metrics(tmp_path, tiny):
+    a = tiny(run={"name": "a"})
+    b = tiny(run={"name": "b"})
+    train(a)
+    train(b)
+    assert metric_rows(a) == metric_rows(b)
+
+
+def test_different_seed_different_metrics(tiny):
+    a = tiny(run={"name": "a"})
+    b = tiny(run={"name": "b", "seed": 1})
+    train(a)
+    train(b)
+    assert metric_rows(a) != metric_rows(b)
+
+
+def test_resume_continues_counters_optimizer_and_schedule(tiny):
+    cfg = tiny(budget={"env_steps": 200}, algo={"actor_lr": {"start": 1e-3, "end": 1e-5}})
+    first, trainer = train(cfg)
+    opt_state = trainer.owner.optimizer.state_dict()
+    alpha = trainer.model.alpha.item()
+    longer = cfg.model_copy(update={"budget": cfg.budget.model_copy(update={"env_steps": 400})})
+    run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=True)
+    resumed = SingleProcessTrainer(longer, run_dir, resume=True)
+    assert resumed.owner.version == first.updates
+    assert resumed.actor.env_steps == first.env_steps
+    assert resumed.model.alpha.item() == pytest.approx(alpha)
+    restored = resumed.owner.optimizer.state_dict()
+    assert restored["updates"] == opt_state["updates"]
+    exp_avg = restored["optimizers"]["critic"]["state"][0]["exp_avg"]
+    assert torch.equal(exp_avg, opt_state["optimizers"]["critic"]["state"][0]["exp_avg"])
+    summary = resumed.run()
+    resumed.close()
+    assert summary.env_steps == 400 and summary.updates > first.updates
+
+
+def test_existing_run_needs_resume(tiny):
+    cfg = tiny(budget={"env_steps": 100})
+    train(cfg)
+    with pytest.raises(ConfigError, match="--resume"):
+        RunDir(cfg.run.dir / cfg.run.name, resume=False)
+
+
+def test_ctrl_c_writes_final_checkpoint(tiny, monkeypatch):
+    cfg = tiny(budget={"env_steps": 10_000})
+    run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=False)
+    trainer = SingleProcessTrainer(cfg, run_dir)
+    real_step = trainer.actor.step
+
+    def step_then_interrupt():
+        if trainer.actor.env_steps == 150:
+            raise KeyboardInterrupt
+        return real_step()
+
+    monkeypatch.setattr(trainer.actor, "step", step_then_interrupt)
+    summary = trainer.run()
+    trainer.close()
+    assert summary.interrupted and summary.env_steps == 150
+    assert load_latest(run_dir.checkpoints)["owner"]["version"] == summary.updates
+
+
+def test_cli_trains_and_resumes(tmp_path, tiny):
+    cfg = tiny(budget={"env_steps": 120})
+    path = tmp_path / "cfg.yaml"
+    path.write_text(dump_config(cfg))
+    assert main([str(path)]) == 0
+    assert main([str(path)]) == 2  # the run exists: refuses to overwrite
+    assert main([str(path), "--resume", "--set", "budget.env_steps=200"]) == 0
+    state = load_latest(cfg.run.dir / cfg.run.name / "checkpoints")
+    assert state["actor"]["env_steps"] == 200
