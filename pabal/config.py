@@ -7,6 +7,7 @@ from. `load_config` is the single entry point; `ConfigError` carries one printab
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any, Literal
 
@@ -150,10 +151,71 @@ class RunConfig(Strict):
     progress: bool = True
 
 
+ROLES = ("owner", "evaluator", "buffer", "learner", "actor")
+ROLE_SPEC = re.compile(r"^(owner|evaluator|buffer|learner|actor)(?::(\*|\d+(?:-\d+)?))?$")
+
+
+class NodeConfig(Strict):
+    """One machine and the processes it runs, e.g. roles: [owner, "buffer:*", "actor:0-2"]."""
+
+    name: str = Field(pattern=r"^[A-Za-z0-9._-]+$")
+    roles: list[str] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _roles_parse(self) -> NodeConfig:
+        for spec in self.roles:
+            if not ROLE_SPEC.match(spec):
+                raise ValueError(
+                    f"role {spec!r}: expected one of {', '.join(ROLES)}, optionally with "
+                    ":N, :N-M or :*"
+                )
+        return self
+
+
+class TlsConfig(Strict):
+    """Mutual TLS between every process and the router (certificates: deploy/make-certs.sh)."""
+
+    ca: Path
+    cert: Path
+    key: Path
+
+
+class ClusterConfig(Strict):
+    """Where processes run and how they find each other (cluster mode)."""
+
+    nodes: list[NodeConfig] = Field(
+        default_factory=lambda: [
+            NodeConfig(
+                name="local", roles=["owner", "evaluator", "buffer:*", "learner:*", "actor:*"]
+            )
+        ],
+        min_length=1,
+    )
+    # The node whose launcher runs the Zenoh router, records metrics and decides when to stop.
+    router_node: str | None = None
+    # The router listens here; loopback unless you name other interfaces.
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"], min_length=1)
+    # What processes connect to; defaults to `listen` (set it when the router listens on 0.0.0.0).
+    connect: list[str] | None = None
+    tls: TlsConfig | None = None
+    max_restarts: int = Field(default=5, ge=0)
+    restart_backoff_s: float = Field(default=1.0, gt=0)
+    heartbeat_timeout_s: float = Field(default=5.0, gt=0)
+    shutdown_timeout_s: float = Field(default=30.0, gt=0)
+
+    @property
+    def leader(self) -> str:
+        return self.router_node or self.nodes[0].name
+
+    @property
+    def endpoints(self) -> list[str]:
+        return self.connect or self.listen
+
+
 class TrainConfig(Strict):
     """The whole training configuration."""
 
-    mode: Literal["single"] = "single"
+    mode: Literal["single", "cluster"] = "single"
     run: RunConfig = RunConfig()
     env: EnvConfig = EnvConfig()
     algo: AlgoConfig = AlgoConfig()
@@ -163,6 +225,64 @@ class TrainConfig(Strict):
     topology: TopologyConfig = TopologyConfig()
     eval: EvalConfig = EvalConfig()
     budget: BudgetConfig = BudgetConfig()
+    cluster: ClusterConfig = ClusterConfig()
+
+    @model_validator(mode="after")
+    def _placement_is_complete(self) -> TrainConfig:
+        placement(self)  # raises ValueError naming the problem
+        return self
+
+
+def role_counts(cfg: TrainConfig) -> dict[str, int]:
+    t = cfg.topology
+    return {
+        "owner": 1,
+        "evaluator": 1,
+        "buffer": t.buffers,
+        "learner": t.learners,
+        "actor": t.actors,
+    }
+
+
+def placement(cfg: TrainConfig) -> dict[str, list[tuple[str, int]]]:
+    """node name -> [(role, index)]; every process of the topology placed exactly once."""
+    counts = role_counts(cfg)
+    seen: dict[tuple[str, int], str] = {}
+    plan: dict[str, list[tuple[str, int]]] = {}
+    names = [n.name for n in cfg.cluster.nodes]
+    if len(set(names)) != len(names):
+        raise ValueError(f"cluster.nodes: duplicate node names in {names}")
+    if cfg.cluster.router_node is not None and cfg.cluster.router_node not in names:
+        raise ValueError(f"cluster.router_node: {cfg.cluster.router_node!r} is not a node")
+    for node in cfg.cluster.nodes:
+        plan[node.name] = []
+        for spec in node.roles:
+            for proc in _expand(spec, counts):
+                if proc in seen:
+                    raise ValueError(
+                        f"cluster.nodes: {proc[0]}:{proc[1]} placed on both "
+                        f"{seen[proc]} and {node.name}"
+                    )
+                seen[proc] = node.name
+                plan[node.name].append(proc)
+    missing = [f"{r}:{i}" for r, n in counts.items() for i in range(n) if (r, i) not in seen]
+    if missing:
+        raise ValueError(f"cluster.nodes: no node runs {', '.join(missing[:6])}")
+    return plan
+
+
+def _expand(spec: str, counts: dict[str, int]) -> list[tuple[str, int]]:
+    match = ROLE_SPEC.match(spec)
+    assert match is not None  # checked by NodeConfig
+    role, sel = match.group(1), match.group(2)
+    n = counts[role]
+    if sel is None or sel == "*":
+        return [(role, i) for i in range(n)]
+    lo, _, hi = sel.partition("-")
+    first, last = int(lo), int(hi or lo)
+    if first > last or last >= n:
+        raise ValueError(f"cluster.nodes: {spec!r} is outside {role} 0-{n - 1}")
+    return [(role, i) for i in range(first, last + 1)]
 
 
 class ConfigError(Exception):
@@ -236,6 +356,9 @@ def _first_error(exc: ValidationError) -> str:
     loc = ".".join(str(p) for p in err["loc"]) or "<top>"
     if err["type"] == "extra_forbidden":
         return f"{loc}: unknown key"
+    if err["type"] == "value_error":  # our own validators name the field in the message
+        reason = str(err.get("ctx", {}).get("error", err["msg"]))
+        return reason if loc == "<top>" else f"{loc}: {reason}"
     got = err.get("input")
     shown = repr(got) if not isinstance(got, dict) else "a mapping"
     if len(shown) > 60:

@@ -83,3 +83,38 @@ class EvalMessage:
     returns: tuple[float, ...]
     score: float
     outcomes: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class BatchRequest:
+    """A learner asks a buffer for a batch of this size."""
+
+    batch_size: int
+
+
+@dataclass(frozen=True)
+class BatchReply:
+    """A buffer's answer: a batch, or None while it is too empty or the ratio says wait."""
+
+    batch: Batch | None
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    """Once a second from every process: who it is and its counters (for pabal-monitor)."""
+
+    role: str
+    index: int
+    host: str
+    pid: int
+    state: str
+    uptime_s: float
+    restarts: int
+    counters: dict[str, float]
+
+
+@dataclass(frozen=True)
+class Control:
+    """A command from the launcher to every process of the run (`stop`)."""
+
+    command: str

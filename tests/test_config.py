@@ -54,7 +54,7 @@ BAD = [
     ("algo:\n  gamma: 1.5\n", "algo.gamma"),
     ("algo:\n  name: ppo\n", "algo.name"),
     ("topology:\n  actors: 0\n", "topology.actors"),
-    ("eval:\n  episodes: 2\n  best_of: 3\n", "eval: value error, best_of (3) exceeds episodes"),
+    ("eval:\n  episodes: 2\n  best_of: 3\n", "eval: best_of (3) exceeds episodes"),
     ("algo:\n  actor_lr: {start: 1e-5, end: 1e-4}\n", "algo.actor_lr"),
     ("run:\n  name: 'a b'\n", "run.name"),
     ("env: [1, 2]\n", "env"),

@@ -76,7 +76,7 @@ def test_compute_gradients_changes_nothing(name):
     assert grads.version == 0 and grads.policy is not None and grads.log_alpha is not None
     assert grads.critic.abs().sum() > 0 and grads.policy.abs().sum() > 0
     for g, w in model.weights().items():
-        assert torch.allclose(w, before[g], rtol=0, atol=0, equal_nan=True), g
+        assert torch.equal(w, before[g]), g
 
 
 def test_policy_gradients_only_every_delay():
@@ -154,7 +154,7 @@ def test_cosine_schedule():
 def test_dsac_t_running_std_initialises_then_tracks():
     model = make_model(name="dsac-t", tau=0.5)
     opt = DSACOptimizer(model, total_updates=10)
-    assert torch.isnan(model.mean_std).all()
+    assert (model.mean_std == 0).all()
     g = compute_gradients(model, make_batch())
     opt.apply(g)
     assert torch.allclose(model.mean_std, g.batch_mean_std)

@@ -60,8 +60,8 @@ class DSACModel(nn.Module):
         self.target_policy.load_state_dict(self.policy.state_dict())
         self.target_critics.load_state_dict(self.critics.state_dict())
         self.log_alpha = nn.Parameter(torch.tensor([math.log(cfg.init_alpha)]))
-        # DSAC-T's running mean of sigma per critic; NaN until the first batch sets it.
-        self.mean_std = nn.Parameter(torch.full((n_critics,), float("nan")), requires_grad=False)
+        # DSAC-T's running mean of sigma per critic; 0 (never a real sigma) until the first batch.
+        self.mean_std = nn.Parameter(torch.zeros(n_critics), requires_grad=False)
         self.version = 0
         self._flatten()
 
@@ -212,7 +212,7 @@ def gaussian_td_loss(
 
 def _running_mean_std(model: DSACModel, i: int, batch_std: torch.Tensor) -> torch.Tensor:
     value = model.mean_std.detach()[i]
-    return batch_std if torch.isnan(value) else value
+    return batch_std if value <= 0 else value
 
 
 def _policy_losses(
@@ -299,7 +299,7 @@ class DSACOptimizer:
         current = self.model.flat["mean_std"].data
         batch = batch_mean_std.to(current.device, current.dtype)
         tau = self.model.cfg.tau
-        current.copy_(torch.where(torch.isnan(current), batch, (1 - tau) * current + tau * batch))
+        current.copy_(torch.where(current <= 0, batch, (1 - tau) * current + tau * batch))
 
     def state_dict(self) -> dict[str, object]:
         return {

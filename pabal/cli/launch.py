@@ -32,7 +32,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         action="store_true",
         help="continue the run named by the config from its last checkpoint and saved config",
     )
-    parser.add_argument("--dry-run", action="store_true", help="print the resolved config and exit")
+    parser.add_argument(
+        "--node",
+        help="cluster mode: start only this node's processes (one launcher per machine)",
+    )
+    parser.add_argument(
+        "--dry-run", action="store_true", help="print the resolved config and the process plan"
+    )
     return parser.parse_args(argv)
 
 
@@ -49,15 +55,55 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         cfg = resolve(args)
+        node = _node(cfg, args.node)
         if args.dry_run:
-            from pabal.config import dump_config
-
-            print(dump_config(cfg), end="")
-            return EXIT_OK
+            return _dry_run(cfg)
+        if cfg.mode == "cluster":
+            return _launch_cluster(cfg, node, args.resume)
         return _train(cfg, args.resume)
     except ConfigError as exc:
         print(f"pabal-launch: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+
+
+def _node(cfg: TrainConfig, node: str | None) -> str:
+    names = [n.name for n in cfg.cluster.nodes]
+    if node is None:
+        if cfg.mode == "cluster" and len(names) > 1:
+            raise ConfigError(f"--node: this cluster has nodes {', '.join(names)}; name one")
+        return names[0]
+    if cfg.mode != "cluster":
+        raise ConfigError("--node: only for mode: cluster")
+    if node not in names:
+        raise ConfigError(f"--node: {node!r} is not a node of this cluster ({', '.join(names)})")
+    return node
+
+
+def _dry_run(cfg: TrainConfig) -> int:
+    from pabal.config import dump_config
+
+    print(dump_config(cfg), end="")
+    if cfg.mode == "cluster":
+        from pabal.runtime.launcher import describe_plan
+
+        print("---")
+        print(describe_plan(cfg, cfg.run.dir / cfg.run.name / "config.yaml"))
+    return EXIT_OK
+
+
+def _launch_cluster(cfg: TrainConfig, node: str, resume: bool) -> int:
+    from pabal.rundir import RunDir
+    from pabal.runtime.launcher import Launcher
+
+    run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=resume)
+    run_dir.save_config(cfg)
+    launcher = Launcher(cfg, node, run_dir, RunDir.config_path(run_dir.root))
+    try:
+        code = launcher.run()
+    finally:
+        run_dir.close()
+    print(f"{'interrupted' if launcher.interrupted else 'stopped'}; run directory {run_dir.root}")
+    return code
 
 
 def _train(cfg: TrainConfig, resume: bool) -> int:

@@ -13,6 +13,16 @@ from pabal.messages import EpisodeMessage, TransitionChunk, WeightsMessage
 from pabal.transport.base import Channel, Transport
 
 
+def load_policy(policy: TanhGaussianPolicy, flat: np.ndarray | None) -> bool:
+    """Load a flat policy vector; False (and nothing changed) if it does not fit."""
+    n = sum(p.numel() for p in policy.parameters())
+    if flat is None or flat.shape != (n,) or not np.isfinite(flat).all():
+        return False
+    with torch.no_grad():
+        torch.nn.utils.vector_to_parameters(torch.from_numpy(flat.copy()), policy.parameters())
+    return True
+
+
 class ActorRole:
     """select_action / observe / update, plus `step` = one env step (Acme's Actor, with a loop)."""
 
@@ -38,6 +48,7 @@ class ActorRole:
         self.rng = np.random.default_rng(seed)
         self.generator = torch.Generator().manual_seed(seed)
         self.version = -1
+        self.rejected = 0
         self.env_steps = 0
         self.episodes = 0
         self._next_buffer = index % num_buffers
@@ -83,12 +94,10 @@ class ActorRole:
         received: list[WeightsMessage] = self._weights.drain()
         if received and received[-1].version > self.version:
             latest = received[-1]
-            self.policy_load(latest.groups["policy"])
-            self.version = latest.version
-
-    def policy_load(self, flat: np.ndarray) -> None:
-        with torch.no_grad():
-            torch.nn.utils.vector_to_parameters(torch.from_numpy(flat), self.policy.parameters())
+            if load_policy(self.policy, latest.groups.get("policy")):
+                self.version = latest.version
+            else:
+                self.rejected += 1
 
     def step(self) -> bool:
         self.update()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pabal.messages import Batch, TransitionChunk
+from pabal.messages import Batch, BatchReply, BatchRequest, TransitionChunk
 from pabal.replay import ReplayBuffer
 from pabal.transport.base import Channel, Transport
 
@@ -57,15 +57,31 @@ class BufferRole:
         self.rng = np.random.default_rng(seed)
         self.sampled = 0
         self.refused = 0
+        self.rejected = 0
         self._inbox = transport.subscribe(Channel.TRANSITIONS, index)
-        transport.serve(Channel.BATCH, index, self.sample)
+        transport.serve(Channel.BATCH, index, self._answer)
 
     def step(self) -> bool:
         """Insert whatever actors have sent."""
         chunks: list[TransitionChunk] = self._inbox.drain()
         for chunk in chunks:
-            self.replay.add(chunk)
+            if self._fits(chunk):
+                self.replay.add(chunk)
+            else:
+                self.rejected += 1
         return bool(chunks)
+
+    def _fits(self, chunk: TransitionChunk) -> bool:
+        """Shapes match this buffer and one another (the wire checked types and finiteness)."""
+        n, r = len(chunk.reward), self.replay
+        return (
+            chunk.reward.shape == (n,)
+            and chunk.obs.shape == (n, r.obs.shape[1])
+            and chunk.next_obs.shape == (n, r.obs.shape[1])
+            and chunk.action.shape == (n, r.action.shape[1])
+            and chunk.terminated.shape == (n,)
+            and chunk.truncated.shape == (n,)
+        )
 
     def sample(self, batch_size: int) -> Batch[np.ndarray] | None:
         """A uniform batch, or None while the buffer is too empty or the ratio says wait."""
@@ -75,6 +91,9 @@ class BufferRole:
             return None
         self.sampled += batch_size
         return self.replay.sample(batch_size, self.rng)
+
+    def _answer(self, request: BatchRequest) -> BatchReply:
+        return BatchReply(batch=self.sample(request.batch_size))
 
     def accepts_inserts(self) -> bool:
         """False when learners have fallen behind the ratio (actors should wait)."""

@@ -8,6 +8,7 @@ import torch
 
 from pabal.algo.networks import TanhGaussianPolicy
 from pabal.messages import EvalMessage, WeightsMessage
+from pabal.roles.actor import load_policy
 from pabal.transport.base import Channel, Transport
 
 
@@ -36,16 +37,17 @@ class EvaluatorRole:
         self.best_of = best_of
         self.seed = seed
         self.version = -1
+        self.rejected = 0
         self.evaluations = 0
         self._weights = transport.subscribe(Channel.POLICY)
 
     def update(self) -> None:
         received: list[WeightsMessage] = self._weights.drain()
         if received and received[-1].version > self.version:
-            flat = torch.from_numpy(received[-1].groups["policy"])
-            with torch.no_grad():
-                torch.nn.utils.vector_to_parameters(flat, self.policy.parameters())
-            self.version = received[-1].version
+            if load_policy(self.policy, received[-1].groups.get("policy")):
+                self.version = received[-1].version
+            else:
+                self.rejected += 1
 
     def evaluate(self, env_steps: int) -> EvalMessage:
         """Evaluate the newest weights received; seeds differ per evaluation, fixed per run."""

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from pabal.algo.dsac import DSACModel, compute_gradients
-from pabal.messages import Batch, GradientMessage, WeightsMessage
+from pabal.messages import Batch, BatchReply, BatchRequest, GradientMessage, WeightsMessage
 from pabal.transport.base import Channel, Transport
 
 
@@ -36,6 +36,7 @@ class LearnerRole:
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self.steps = 0
         self.starved = 0
+        self.rejected = 0
         self._next_buffer = index % num_buffers
         self._weights = transport.subscribe(Channel.WEIGHTS)
 
@@ -44,14 +45,22 @@ class LearnerRole:
         if received and received[-1].version > self.model.version:
             latest = received[-1]
             groups = {g: torch.from_numpy(v) for g, v in latest.groups.items()}
-            self.model.load_weights(groups, latest.version)
+            try:
+                self.model.load_weights(groups, latest.version)
+            except (KeyError, ValueError):
+                self.rejected += 1
 
     def step(self) -> bool:
         """One batch -> one gradient message; False when no buffer had a batch to give."""
         self.update()
+        if self.model.version < 0:  # never compute on weights of unknown version
+            return False
         batch = self._fetch()
         if batch is None:
             self.starved += 1
+            return False
+        if not self._fits(batch):
+            self.rejected += 1
             return False
         grads = compute_gradients(self.model, self._to_torch(batch), self.generator)
         self.transport.publish(Channel.GRADIENTS, self._message(grads))
@@ -62,10 +71,18 @@ class LearnerRole:
         for _ in range(self.num_buffers):
             index = self._next_buffer
             self._next_buffer = (self._next_buffer + 1) % self.num_buffers
-            batch = self.transport.request(Channel.BATCH, index, self.batch_size)
-            if batch is not None:
-                return batch
+            reply: BatchReply | None = self.transport.request(
+                Channel.BATCH, index, BatchRequest(self.batch_size)
+            )
+            if reply is not None and reply.batch is not None:
+                return reply.batch
         return None
+
+    def _fits(self, batch: Batch[np.ndarray]) -> bool:
+        n, obs_dim = self.batch_size, self.model.policy.net[0].in_features
+        act_dim = self.model.policy.act_dim
+        shapes = [(n, obs_dim), (n, act_dim), (n,), (n, obs_dim), (n,)]
+        return all(x.shape == s for x, s in zip(batch, shapes, strict=True))
 
     def _to_torch(self, batch: Batch[np.ndarray]) -> Batch[torch.Tensor]:
         return Batch(*(torch.from_numpy(np.ascontiguousarray(x)).to(self.device) for x in batch))

@@ -30,6 +30,7 @@ class ParameterOwnerRole:
         self.max_staleness = max_staleness
         self.publish_interval = publish_interval
         self.stale_dropped = 0
+        self.rejected = 0
         self.last_stats: dict[str, float] = {}
         self._inbox = transport.subscribe(Channel.GRADIENTS)
 
@@ -45,6 +46,9 @@ class ParameterOwnerRole:
         return bool(messages)
 
     def apply(self, msg: GradientMessage) -> bool:
+        if not self._fits(msg):
+            self.rejected += 1
+            return False
         if self.version - msg.version > self.max_staleness:
             self.stale_dropped += 1
             return False
@@ -53,6 +57,19 @@ class ParameterOwnerRole:
         if self.version % self.publish_interval == 0:
             self.publish()
         return True
+
+    def _fits(self, msg: GradientMessage) -> bool:
+        """Sizes match the model, values are finite, and the version is not from the future."""
+        flat = self.model.flat
+        pairs = [(msg.critic, "critic"), (msg.batch_mean_std, "mean_std")]
+        if (msg.policy is None) != (msg.log_alpha is None):
+            return False
+        if msg.policy is not None:
+            pairs += [(msg.policy, "policy"), (msg.log_alpha, "log_alpha")]
+        for array, group in pairs:
+            if array.shape != (flat[group].numel(),) or not np.isfinite(array).all():
+                return False
+        return 0 <= msg.version <= self.version
 
     def publish(self) -> None:
         """Broadcast the current weights (all groups to learners, the policy to actors)."""

@@ -8,11 +8,11 @@ them to its own addresses.
 from __future__ import annotations
 
 from collections.abc import Callable
-from enum import Enum
+from enum import StrEnum
 from typing import Any, Protocol
 
 
-class Channel(str, Enum):
+class Channel(StrEnum):
     """Who sends what to whom."""
 
     TRANSITIONS = "transitions"  # actor -> buffer[i]: TransitionChunk
@@ -22,6 +22,8 @@ class Channel(str, Enum):
     POLICY = "policy"  # parameter owner -> actors and evaluator: WeightsMessage, policy only
     EPISODES = "episodes"  # actor -> logger and monitor: EpisodeMessage
     EVAL = "eval"  # evaluator -> logger and monitor: EvalMessage
+    HEARTBEAT = "heartbeat"  # every process -> launcher and monitor: Heartbeat
+    CONTROL = "control"  # launcher -> every process: Control
 
 
 class Subscription(Protocol):
@@ -49,6 +51,9 @@ class Transport(Protocol):
 
     def request(self, channel: Channel, index: int, payload: Any) -> Any | None:
         """Ask the server at `index`; None when it has nothing (or is unreachable)."""
+
+    def pump(self) -> None:
+        """Answer requests that arrived for `serve` handlers; call it from the role's loop."""
 
     def counters(self) -> dict[str, int]:
         """Transport-level counts (e.g. dropped messages), for telemetry."""

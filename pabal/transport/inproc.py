@@ -58,5 +58,8 @@ class InProcTransport:
         handler = self._handlers.get((channel, index))
         return None if handler is None else handler(payload)
 
+    def pump(self) -> None:
+        """Requests are answered synchronously in `request`; nothing waits here."""
+
     def counters(self) -> dict[str, int]:
         return dict(self._counts)

@@ -1,0 +1,1 @@
+"""The distributed runtime: worker processes, the Zenoh router and the supervising launcher."""

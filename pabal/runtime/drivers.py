@@ -1,0 +1,218 @@
+"""What each role's process does around its role object: start-up, counters, shutdown.
+
+The role classes are the ones single-process mode runs; a driver only adds what a process on
+its own needs (its own env or model, checkpoints, throttling, counters for its heartbeat).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol
+
+import torch
+
+from pabal import builder
+from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
+from pabal.config import TrainConfig
+from pabal.messages import Heartbeat
+from pabal.transport import keys
+from pabal.transport.base import Channel
+from pabal.transport.zenoh_transport import ZenohTransport
+
+
+class Driver(Protocol):
+    def step(self) -> bool: ...
+
+    def counters(self) -> dict[str, float]: ...
+
+    def finish(self) -> None: ...
+
+
+class ActorDriver:
+    """An env and a policy copy; pauses while every buffer says learners are behind."""
+
+    def __init__(self, cfg: TrainConfig, index: int, transport: ZenohTransport, restarts: int):
+        self.env = builder.make_env(cfg.env)
+        self.role = builder.build_actor(cfg, index, self.env, transport, cfg.topology.buffers)
+        if restarts:  # a restarted actor acts on the policy at once
+            self.role.warmup_steps = 0
+        self._buffers = transport.subscribe_key(
+            f"{keys.prefix(transport.run)}/heartbeat/buffer/*", Channel.HEARTBEAT
+        )
+        self._accepting: dict[int, bool] = {}
+        self.paused = 0
+
+    def step(self) -> bool:
+        beats: list[Heartbeat] = self._buffers.drain()
+        for hb in beats:
+            self._accepting[hb.index] = hb.counters.get("accepting", 1.0) > 0
+        if self._accepting and not any(self._accepting.values()):
+            self.paused += 1
+            self.role.update()
+            return False
+        return self.role.step()
+
+    def counters(self) -> dict[str, float]:
+        r = self.role
+        return {
+            "env_steps": r.env_steps,
+            "episodes": r.episodes,
+            "weight_version": r.version,
+            "paused": self.paused,
+        }
+
+    def finish(self) -> None:
+        self.role.flush()
+        self.env.close()
+
+
+class BufferDriver:
+    """A replay shard; the worker loop's `pump` answers the learners' batch requests."""
+
+    def __init__(self, cfg: TrainConfig, index: int, transport: ZenohTransport, restarts: int):
+        env = builder.make_env(cfg.env)
+        self.role = builder.build_buffer(cfg, index, env, transport, cfg.topology.buffers)
+        env.close()
+
+    def step(self) -> bool:
+        return self.role.step()
+
+    def counters(self) -> dict[str, float]:
+        r = self.role
+        return {
+            "buffer_fill": len(r.replay),
+            "buffer_capacity": r.replay.capacity,
+            "inserted": r.replay.inserted,
+            "sampled": r.sampled,
+            "refused": r.refused,
+            "rejected_chunks": r.rejected,
+            "accepting": float(r.accepts_inserts()),
+        }
+
+    def finish(self) -> None:
+        return None
+
+
+class LearnerDriver:
+    """Its own copy of the model, loaded from the owner's broadcasts."""
+
+    def __init__(self, cfg: TrainConfig, index: int, transport: ZenohTransport, restarts: int):
+        env = builder.make_env(cfg.env)
+        device = builder.resolve_device(cfg.run.device)
+        model = builder.build_model(cfg, env, device)
+        env.close()
+        model.version = -1  # unknown until the owner's weights arrive
+        self.role = builder.build_learner(cfg, index, model, transport, cfg.topology.buffers)
+
+    def step(self) -> bool:
+        return self.role.step()
+
+    def counters(self) -> dict[str, float]:
+        r = self.role
+        return {
+            "updates": r.steps,
+            "weight_version": r.model.version,
+            "starved": r.starved,
+            "rejected_batches": r.rejected,
+        }
+
+    def finish(self) -> None:
+        return None
+
+
+class OwnerDriver:
+    """Applies gradients, broadcasts weights, and checkpoints (resuming from the last one)."""
+
+    def __init__(self, cfg: TrainConfig, index: int, transport: ZenohTransport, restarts: int):
+        self.cfg = cfg
+        env = builder.make_env(cfg.env)
+        device = builder.resolve_device(cfg.run.device)
+        self.model = builder.build_model(cfg, env, device)
+        env.close()
+        self.role = builder.build_owner(cfg, self.model, transport)
+        self.directory = Path(cfg.run.dir) / cfg.run.name / "checkpoints"
+        self.resumed_from = self._restore()
+        self._last_checkpoint = self.role.version
+        self.role.publish()
+
+    def _restore(self) -> int:
+        try:
+            state = load_latest(self.directory)
+        except CheckpointError:
+            return 0
+        self.role.restore(state["owner"])
+        return self.role.version
+
+    def step(self) -> bool:
+        did = self.role.step()
+        interval = self.cfg.run.checkpoint_interval_updates
+        if self.role.version - self._last_checkpoint >= interval:
+            self.checkpoint()
+        if not did and self.role.version == self.resumed_from:
+            self.role.publish()  # until the first gradient, keep newcomers supplied
+        return did
+
+    def checkpoint(self) -> None:
+        state = {"owner": self.role.save()}
+        save_checkpoint(self.directory, self.role.version, state, self.cfg.run.keep_checkpoints)
+        self._last_checkpoint = self.role.version
+
+    def counters(self) -> dict[str, float]:
+        r = self.role
+        values = {
+            "updates": r.version,
+            "weight_version": r.version,
+            "stale_dropped": r.stale_dropped,
+            "rejected_gradients": r.rejected,
+            "resumed_from": self.resumed_from,
+        }
+        values.update(r.last_stats)
+        for g, opt in r.optimizer.optimizers.items():
+            values[f"owner/lr_{g}"] = opt.param_groups[0]["lr"]
+        return values
+
+    def finish(self) -> None:
+        self.checkpoint()
+
+
+class EvaluatorDriver:
+    """Evaluates the newest policy each time the owner's version crosses the interval."""
+
+    def __init__(self, cfg: TrainConfig, index: int, transport: ZenohTransport, restarts: int):
+        self.cfg = cfg
+        self.env = builder.make_env(cfg.env)
+        self.role = builder.build_evaluator(cfg, self.env, transport)
+        self._done: int | None = None  # the last interval evaluated (or current at start)
+
+    def step(self) -> bool:
+        self.role.update()
+        if self.role.version < 0:
+            return False
+        interval = self.role.version // self.cfg.eval.interval_updates
+        if self._done is None:
+            self._done = interval
+        if interval <= self._done:
+            return False
+        self.role.evaluate(env_steps=0)
+        self._done = interval
+        return True
+
+    def counters(self) -> dict[str, float]:
+        return {"weight_version": self.role.version, "evaluations": self.role.evaluations}
+
+    def finish(self) -> None:
+        self.env.close()
+
+
+DRIVERS: dict[str, type] = {
+    "actor": ActorDriver,
+    "buffer": BufferDriver,
+    "learner": LearnerDriver,
+    "owner": OwnerDriver,
+    "evaluator": EvaluatorDriver,
+}
+
+
+def make_driver(cfg: TrainConfig, role: str, index: int, transport: ZenohTransport, restarts: int):
+    torch.set_num_threads(cfg.run.threads)
+    return DRIVERS[role](cfg, index, transport, restarts)

@@ -1,0 +1,211 @@
+"""Cluster mode: start this node's share of a run, supervise it, and (on the leader) steer it.
+
+Every node's launcher starts and restarts its own processes. The leader (`cluster.router_node`,
+by default the first node) also runs the Zenoh router, records metrics from the run's
+telemetry, shows progress, and ends the run at the budget by telling every process to stop.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from pathlib import Path
+
+from pabal.config import TrainConfig, placement
+from pabal.messages import Control, EpisodeMessage, EvalMessage, Heartbeat
+from pabal.progress import TrainingProgress
+from pabal.rundir import RunDir
+from pabal.runtime.supervisor import CannotRun, Supervisor, python_module
+from pabal.runtime.worker import client_transport
+from pabal.transport import keys
+from pabal.transport.base import Channel
+
+POLL_S = 0.2
+EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+
+
+def describe_plan(cfg: TrainConfig, config_path: Path) -> str:
+    """What `--dry-run` prints: every node, its processes and the endpoints."""
+    lines = [
+        f"run {cfg.run.name}: Zenoh router on node {cfg.cluster.leader} listening on "
+        f"{', '.join(cfg.cluster.listen)}; processes connect to {', '.join(cfg.cluster.endpoints)}"
+    ]
+    for node, procs in placement(cfg).items():
+        lines.append(f"node {node}: {len(procs)} processes")
+        for role, index in procs:
+            argv = worker_argv(config_path, role, index)
+            lines.append(f"  {role}:{index}  {' '.join(argv[1:])}")
+    return "\n".join(lines)
+
+
+def worker_argv(config_path: Path, role: str, index: int) -> list[str]:
+    return python_module(
+        "pabal.runtime.worker", "--config", str(config_path), "--role", role, "--index", str(index)
+    )
+
+
+class Recorder:
+    """On the leader: turns the run's telemetry into metrics.csv rows and budget decisions."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: RunDir, transport) -> None:
+        self.cfg = cfg
+        self.run_dir = run_dir
+        self.heartbeats = transport.subscribe_key(
+            keys.all_heartbeats(cfg.run.name), Channel.HEARTBEAT
+        )
+        self.episodes = transport.subscribe(Channel.EPISODES)
+        self.evals = transport.subscribe(Channel.EVAL)
+        self.latest: dict[tuple[str, int], Heartbeat] = {}
+        self.seen_at: dict[tuple[str, int], float] = {}
+        self._actor_base: dict[int, float] = {}
+        self._actor_last: dict[int, float] = {}
+        self.updates = 0
+        self.recent_returns: list[float] = []
+        self.last_eval: float | None = None
+        self._last_logged = 0
+
+    @property
+    def env_steps(self) -> int:
+        return int(sum(self._actor_base.get(i, 0) + v for i, v in self._actor_last.items()))
+
+    def poll(self) -> None:
+        now = time.monotonic()
+        beats: list[Heartbeat] = self.heartbeats.drain()
+        for hb in beats:
+            self.latest[(hb.role, hb.index)] = hb
+            self.seen_at[(hb.role, hb.index)] = now
+            if hb.role == "actor":
+                self._count_actor(hb.index, hb.counters.get("env_steps", 0.0))
+            elif hb.role == "owner":
+                self.updates = int(hb.counters.get("updates", self.updates))
+                self._log_owner(hb)
+        episodes: list[EpisodeMessage] = self.episodes.drain()
+        for ep in episodes:
+            self.recent_returns = ([*self.recent_returns, ep.episode_return])[-20:]
+            values = {"actor/episode_return": ep.episode_return, "actor/episode_length": ep.length}
+            self.run_dir.write_metrics(self.env_steps, self.updates, values)
+        results: list[EvalMessage] = self.evals.drain()
+        for ev in results:
+            self.last_eval = ev.score
+            mean = sum(ev.returns) / max(len(ev.returns), 1)
+            self.run_dir.write_metrics(
+                self.env_steps, ev.version, {"eval/score": ev.score, "eval/return_mean": mean}
+            )
+            self.run_dir.log(f"eval at updates={ev.version}: {ev.score:.2f}")
+
+    def _count_actor(self, index: int, steps: float) -> None:
+        """Sum env steps across actor restarts (a restarted actor counts from zero again)."""
+        last = self._actor_last.get(index, 0.0)
+        if steps < last:
+            self._actor_base[index] = self._actor_base.get(index, 0.0) + last
+        self._actor_last[index] = steps
+
+    def _log_owner(self, hb: Heartbeat) -> None:
+        interval = self.cfg.run.log_interval_updates
+        if self.updates // interval > self._last_logged // interval:
+            self._last_logged = self.updates
+            values = {k: v for k, v in hb.counters.items() if "/" in k}
+            values["owner/stale_dropped"] = hb.counters.get("stale_dropped", 0.0)
+            self.run_dir.write_metrics(self.env_steps, self.updates, values)
+
+    def budget_reached(self) -> bool:
+        b = self.cfg.budget
+        return self.updates >= b.updates or (
+            b.env_steps is not None and self.env_steps >= b.env_steps
+        )
+
+
+class Launcher:
+    """One node's launcher."""
+
+    def __init__(self, cfg: TrainConfig, node: str, run_dir: RunDir, config_path: Path) -> None:
+        self.cfg = cfg
+        self.node = node
+        self.run_dir = run_dir
+        self.config_path = config_path
+        self.leader = node == cfg.cluster.leader
+        c = cfg.cluster
+        self.supervisor = Supervisor(c.max_restarts, c.restart_backoff_s)
+        self._stop = threading.Event()
+        self.interrupted = False
+
+    def _add_processes(self) -> None:
+        logs = self.run_dir.root / "logs"
+        if self.leader:
+            argv = python_module("pabal.runtime.router", *self._router_args())
+            self.supervisor.add("router", argv, logs / "router.log", essential=False)
+        for role, index in placement(self.cfg)[self.node]:
+            argv = worker_argv(self.config_path, role, index)
+            self.supervisor.add(f"{role}:{index}", argv, logs / f"{role}-{index}.log")
+
+    def _router_args(self) -> list[str]:
+        args = [a for ep in self.cfg.cluster.listen for a in ("--listen", ep)]
+        tls = self.cfg.cluster.tls
+        if tls is not None:
+            args += [
+                "--tls-ca",
+                str(tls.ca),
+                "--tls-cert",
+                str(tls.cert),
+                "--tls-key",
+                str(tls.key),
+            ]
+        return args
+
+    def run(self) -> int:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, self._on_signal)
+        self._add_processes()
+        self.supervisor.start_all()
+        transport = client_transport(self.cfg, f"launcher-{self.node}")
+        control = transport.subscribe(Channel.CONTROL)
+        recorder = Recorder(self.cfg, self.run_dir, transport) if self.leader else None
+        progress = TrainingProgress(self.cfg, enabled=self.cfg.run.progress and self.leader)
+        code = EXIT_OK
+        self.run_dir.log(f"node {self.node}: started {len(self.supervisor.children)} processes")
+        try:
+            with progress:
+                code = self._loop(transport, control, recorder, progress)
+        finally:
+            if self.leader:
+                for _ in range(3):
+                    transport.publish(Channel.CONTROL, Control("stop"))
+            self.supervisor.stop_all(
+                self.cfg.cluster.shutdown_timeout_s, last=("owner:0", "router")
+            )
+            if recorder is not None:
+                recorder.poll()
+            transport.close()
+            self.run_dir.log(f"node {self.node}: stopped")
+        return code
+
+    def _loop(self, transport, control, recorder: Recorder | None, progress) -> int:
+        while not self._stop.is_set():
+            try:
+                for event in self.supervisor.poll():
+                    self.run_dir.log(event)
+            except CannotRun as exc:
+                self.run_dir.log(f"cannot run: {exc}")
+                print(f"pabal-launch: error: {exc}")
+                return EXIT_FAILED
+            commands: list[Control] = control.drain()
+            if any(c.command == "stop" for c in commands) and not self.leader:
+                return EXIT_OK
+            if recorder is not None:
+                recorder.poll()
+                progress.update(
+                    recorder.env_steps,
+                    recorder.updates,
+                    recorder.recent_returns,
+                    recorder.last_eval,
+                )
+                if recorder.budget_reached():
+                    self.run_dir.log(f"budget reached at updates={recorder.updates}")
+                    return EXIT_OK
+            time.sleep(POLL_S)
+        return EXIT_INTERRUPTED if self.interrupted else EXIT_OK
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        self.interrupted = signum == signal.SIGINT
+        self._stop.set()

@@ -1,0 +1,133 @@
+"""Starts, watches and restarts this node's processes; stops them in order.
+
+Children are new interpreters (`python -m ...`), never forks of this one, so no Zenoh state
+crosses a process boundary. Each child logs to `runs/<name>/logs/<role>-<index>.log`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+MAX_BACKOFF_S = 30.0
+
+
+@dataclass
+class Child:
+    """One supervised process and its restart history."""
+
+    name: str
+    argv: list[str]
+    log: Path
+    essential: bool = True
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    restart_at: float | None = None
+    started_at: float = 0.0
+    recoveries: list[float] = field(default_factory=list)
+    died_at: float | None = None
+
+
+class CannotRun(Exception):
+    """A process kept failing past its restart budget."""
+
+
+class Supervisor:
+    """Restarts a crashed child after an exponential backoff, up to `max_restarts` times."""
+
+    def __init__(self, max_restarts: int, backoff_s: float) -> None:
+        self.max_restarts = max_restarts
+        self.backoff_s = backoff_s
+        self.children: list[Child] = []
+        self.stopping = False
+
+    def add(self, name: str, argv: list[str], log: Path, essential: bool = True) -> Child:
+        child = Child(name=name, argv=argv, log=log, essential=essential)
+        self.children.append(child)
+        return child
+
+    def start_all(self) -> None:
+        for child in self.children:
+            self._start(child)
+
+    def _start(self, child: Child) -> None:
+        child.log.parent.mkdir(parents=True, exist_ok=True)
+        argv = [*child.argv, "--restarts", str(child.restarts)] if child.essential else child.argv
+        with open(child.log, "ab") as log:
+            log.write(f"--- start {time.strftime('%H:%M:%S')} restarts={child.restarts}\n".encode())
+            log.flush()
+            child.proc = subprocess.Popen(
+                argv,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                start_new_session=True,
+            )
+        child.started_at = time.monotonic()
+        if child.died_at is not None:
+            child.recoveries.append(child.started_at - child.died_at)
+            child.died_at = None
+
+    def poll(self) -> list[str]:
+        """Restart what died (after its backoff); returns what happened, for the log."""
+        events = []
+        now = time.monotonic()
+        for child in self.children:
+            if child.proc is None or self.stopping:
+                continue
+            code = child.proc.poll()
+            if code is None:
+                continue
+            if child.restart_at is None:
+                child.died_at = now
+                if child.restarts >= self.max_restarts:
+                    raise CannotRun(
+                        f"{child.name} exited with {code} after {child.restarts} restarts"
+                    )
+                delay = min(self.backoff_s * 2**child.restarts, MAX_BACKOFF_S)
+                child.restart_at = now + delay
+                events.append(f"{child.name} exited with {code}; restart in {delay:.1f}s")
+            elif now >= child.restart_at:
+                child.restarts += 1
+                child.restart_at = None
+                self._start(child)
+                events.append(f"{child.name} restarted ({child.restarts})")
+        return events
+
+    def alive(self) -> dict[str, bool]:
+        return {c.name: c.proc is not None and c.proc.poll() is None for c in self.children}
+
+    def stop_all(self, timeout_s: float, last: tuple[str, ...] = ()) -> None:
+        """SIGTERM everyone (the names in `last` after the others are gone), then SIGKILL."""
+        self.stopping = True
+        first = [c for c in self.children if c.name not in last]
+        later = [c for c in self.children if c.name in last]
+        for group in (first, later):
+            for child in group:
+                _signal(child, signal.SIGTERM)
+            deadline = time.monotonic() + timeout_s
+            for child in group:
+                if child.proc is None:
+                    continue
+                try:
+                    child.proc.wait(max(deadline - time.monotonic(), 0.1))
+                except subprocess.TimeoutExpired:
+                    _signal(child, signal.SIGKILL)
+                    child.proc.wait()
+
+
+def _signal(child: Child, sig: int) -> None:
+    if child.proc is not None and child.proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            child.proc.send_signal(sig)
+
+
+def python_module(module: str, *args: str) -> list[str]:
+    return [sys.executable, "-m", module, *args]

@@ -1,0 +1,48 @@
+"""Heartbeats: every process says who it is and what it has done, once a second."""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+
+from pabal.messages import Heartbeat
+from pabal.transport import keys
+from pabal.transport.base import Channel
+from pabal.transport.zenoh_transport import ZenohTransport
+
+HEARTBEAT_INTERVAL_S = 1.0
+
+
+class Heartbeater:
+    """Publishes a `Heartbeat` on `pabal/<run>/heartbeat/<role>/<index>` when one is due."""
+
+    def __init__(self, transport: ZenohTransport, role: str, index: int, restarts: int) -> None:
+        self.transport = transport
+        self.role = role
+        self.index = index
+        self.restarts = restarts
+        self.started = time.monotonic()
+        self.host = socket.gethostname()
+        self.key = keys.heartbeat(transport.run, role, index)
+        self._next = 0.0
+
+    def maybe_beat(self, counters: dict[str, float], state: str = "running") -> None:
+        now = time.monotonic()
+        if now >= self._next:
+            self._next = now + HEARTBEAT_INTERVAL_S
+            self.beat(counters, state)
+
+    def beat(self, counters: dict[str, float], state: str) -> None:
+        merged = {**counters, **{k: float(v) for k, v in self.transport.counters().items()}}
+        message = Heartbeat(
+            role=self.role,
+            index=self.index,
+            host=self.host,
+            pid=os.getpid(),
+            state=state,
+            uptime_s=time.monotonic() - self.started,
+            restarts=self.restarts,
+            counters=merged,
+        )
+        self.transport.publish_key(self.key, Channel.HEARTBEAT, message)

@@ -1,0 +1,215 @@
+"""Zenoh transport: the `Transport` interface over Zenoh pub/sub and queries.
+
+Open one per process, inside that process (Zenoh is not fork-safe). Zenoh's callbacks run on
+Zenoh's threads, so they only copy the payload into a bounded deque; decoding, validation and
+the roles' work happen in the role's own thread, in `drain` and `pump`.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+from collections import Counter, deque
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from pabal.transport import keys
+from pabal.transport.base import Channel
+from pabal.transport.inproc import KEEP_LAST
+from pabal.wire import WireError, decode, encode
+
+REQUEST_TIMEOUT_S = 2.0
+# Superseded or periodic messages may be dropped under congestion; experience, gradients and
+# results must not be, so their publishers block instead.
+DROPPABLE = {Channel.WEIGHTS, Channel.POLICY, Channel.HEARTBEAT}
+PENDING_QUERIES = 64
+
+
+def session_config(
+    mode: str,
+    connect: list[str] = (),
+    listen: list[str] = (),
+    connect_timeout_ms: int = 30_000,
+    tls: dict[str, str] | None = None,
+) -> zenoh.Config:
+    """A Zenoh config with multicast scouting off: peers meet only through named endpoints."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        conf.insert_json5("connect/timeout_ms", str(connect_timeout_ms))
+        conf.insert_json5("connect/exit_on_failure", "false")
+    if tls:
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
+    return conf
+
+
+class ZenohSubscription:
+    """Received payloads, bounded; decoded and validated only when drained."""
+
+    def __init__(self, channel: Channel, run: str, maxlen: int, counts: Counter[str]) -> None:
+        self.channel = channel
+        self.expected = keys.MESSAGE_TYPES[channel]
+        self.run = run
+        self.payloads: deque[bytes] = deque(maxlen=maxlen)
+        self._counts = counts
+        self._last_seq: dict[str, int] = {}
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        """Zenoh's thread: copy and enqueue, nothing else."""
+        if len(self.payloads) == self.payloads.maxlen and self.channel not in KEEP_LAST:
+            self._counts[f"dropped/{self.channel.value}"] += 1
+        self.payloads.append(sample.payload.to_bytes())
+
+    def drain(self, limit: int | None = None) -> list:
+        out = []
+        while self.payloads and (limit is None or len(out) < limit):
+            data = self.payloads.popleft()
+            try:
+                envelope = decode(data, self.expected, self.run)
+            except WireError:
+                self._counts[f"rejected/{self.channel.value}"] += 1
+                continue
+            self._track(envelope.sender, envelope.seq)
+            out.append(envelope.body)
+        return out
+
+    def _track(self, sender: str, seq: int) -> None:
+        last = self._last_seq.get(sender)
+        if last is not None and seq > last + 1:
+            self._counts[f"gaps/{self.channel.value}"] += seq - last - 1
+        self._last_seq[sender] = seq
+
+
+class ZenohTransport:
+    """One Zenoh session; a publisher per key, declared on first use."""
+
+    def __init__(
+        self,
+        config: zenoh.Config,
+        run: str,
+        sender: str,
+        queue_size: int = 1024,
+        request_timeout_s: float = REQUEST_TIMEOUT_S,
+    ) -> None:
+        self.session = zenoh.open(config)
+        self.run = run
+        self.sender = sender
+        self.queue_size = queue_size
+        self.request_timeout_s = request_timeout_s
+        self._counts: Counter[str] = Counter()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._seq: Counter[str] = Counter()
+        self._declared: list[Any] = []
+        self._handlers: dict[str, tuple[Channel, Callable[[Any], Any]]] = {}
+        self._queries: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue(PENDING_QUERIES)
+
+    # ------------------------------------------------------------ pub/sub
+    def subscribe(self, channel: Channel, index: int | None = None) -> ZenohSubscription:
+        return self.subscribe_key(keys.key(self.run, channel, index), channel)
+
+    def subscribe_key(self, key_expr: str, channel: Channel) -> ZenohSubscription:
+        """Subscribe to any key expression (e.g. every heartbeat) carrying `channel`'s type."""
+        sub = ZenohSubscription(
+            channel, self.run, KEEP_LAST.get(channel, self.queue_size), self._counts
+        )
+        self._declared.append(self.session.declare_subscriber(key_expr, sub.on_sample))
+        return sub
+
+    def publish(self, channel: Channel, message: Any, index: int | None = None) -> None:
+        self.publish_key(keys.key(self.run, channel, index), channel, message)
+
+    def publish_key(self, key_expr: str, channel: Channel, message: Any) -> None:
+        seq = self._seq[key_expr]
+        self._seq[key_expr] += 1
+        try:
+            self._publisher(key_expr, channel).put(encode(message, self.run, self.sender, seq))
+        except zenoh.ZError:
+            self._counts[f"send_failed/{channel.value}"] += 1
+
+    def wanted(self, channel: Channel) -> bool:
+        publisher = self._publisher(keys.key(self.run, channel), channel)
+        return bool(publisher.matching_status.matching)
+
+    def _publisher(self, key_expr: str, channel: Channel) -> zenoh.Publisher:
+        pub = self._publishers.get(key_expr)
+        if pub is None:
+            congestion = (
+                zenoh.CongestionControl.DROP
+                if channel in DROPPABLE
+                else zenoh.CongestionControl.BLOCK
+            )
+            pub = self.session.declare_publisher(
+                key_expr, congestion_control=congestion, reliability=zenoh.Reliability.RELIABLE
+            )
+            self._publishers[key_expr] = pub
+        return pub
+
+    # ------------------------------------------------------------ queries
+    def serve(self, channel: Channel, index: int, handler: Callable[[Any], Any]) -> None:
+        key_expr = keys.key(self.run, channel, index)
+        self._handlers[key_expr] = (channel, handler)
+
+        def on_query(query: zenoh.Query) -> None:  # Zenoh's thread: enqueue only
+            try:
+                self._queries.put_nowait((key_expr, query))
+            except queue.Full:
+                self._counts[f"dropped/{channel.value}"] += 1
+
+        self._declared.append(self.session.declare_queryable(key_expr, on_query))
+
+    def pump(self) -> None:
+        """Answer every pending query with its handler, in this (the role's) thread."""
+        while True:
+            try:
+                key_expr, query = self._queries.get_nowait()
+            except queue.Empty:
+                return
+            channel, handler = self._handlers[key_expr]
+            self._answer(key_expr, channel, handler, query)
+
+    def _answer(self, key_expr: str, channel: Channel, handler: Callable, query: Any) -> None:
+        try:
+            data = query.payload.to_bytes() if query.payload is not None else b""
+            request = decode(data, keys.MESSAGE_TYPES[channel], self.run).body
+        except WireError:
+            self._counts[f"rejected/{channel.value}"] += 1
+            query.reply_err(b"bad request")
+            return
+        reply = handler(request)
+        seq = self._seq[key_expr]
+        self._seq[key_expr] += 1
+        query.reply(key_expr, encode(reply, self.run, self.sender, seq))
+
+    def request(self, channel: Channel, index: int, payload: Any) -> Any | None:
+        key_expr = keys.key(self.run, channel, index)
+        seq = self._seq[key_expr]
+        self._seq[key_expr] += 1
+        data = encode(payload, self.run, self.sender, seq)
+        try:
+            replies = self.session.get(key_expr, payload=data, timeout=self.request_timeout_s)
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                try:
+                    expected = keys.REPLY_TYPES[channel]
+                    return decode(reply.ok.payload.to_bytes(), expected, self.run).body
+                except WireError:
+                    self._counts[f"rejected/{channel.value}"] += 1
+        except zenoh.ZError:
+            self._counts[f"send_failed/{channel.value}"] += 1
+        return None
+
+    def counters(self) -> dict[str, int]:
+        return dict(self._counts)
+
+    def close(self) -> None:
+        for declared in self._declared:
+            declared.undeclare()
+        for pub in self._publishers.values():
+            pub.undeclare()
+        self.session.close()
