@@ -11,6 +11,7 @@ are finite; anything else raises `WireError`, which receivers count and drop.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -107,9 +108,13 @@ def _pack(value: Any) -> Any:
     return value
 
 
+@functools.cache
+def _schema(cls: type) -> tuple[dict[str, Any], frozenset[str]]:
+    return typing.get_type_hints(cls), frozenset(f.name for f in dataclasses.fields(cls))
+
+
 def _build(cls: type, body: dict[str, Any]) -> Any:
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
+    hints, names = _schema(cls)
     if set(body) != names:
         raise WireError(f"{cls.__name__}: fields {sorted(body)} != {sorted(names)}")
     return cls(**{name: _check(hints[name], body[name], f"{cls.__name__}.{name}") for name in body})

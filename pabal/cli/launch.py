@@ -93,8 +93,10 @@ def _dry_run(cfg: TrainConfig) -> int:
 
 def _launch_cluster(cfg: TrainConfig, node: str, resume: bool) -> int:
     from pabal.rundir import RunDir
-    from pabal.runtime.launcher import Launcher
+    from pabal.runtime.launcher import Launcher, check_listen_free
 
+    if node == cfg.cluster.leader:
+        check_listen_free(cfg)
     run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=resume)
     run_dir.save_config(cfg)
     launcher = Launcher(cfg, node, run_dir, RunDir.config_path(run_dir.root))

@@ -11,6 +11,9 @@ from pabal.algo.dsac import DSACModel, DSACOptimizer, Gradients
 from pabal.messages import GradientMessage, WeightsMessage
 from pabal.transport.base import Channel, Transport
 
+# Larger gradient entries cannot come from a sane learner; they would poison Adam's moments.
+MAX_ABS_GRADIENT = 1e6
+
 
 class ParameterOwnerRole:
     """Applies gradients in arrival order; drops those computed on weights too old to trust."""
@@ -68,6 +71,8 @@ class ParameterOwnerRole:
             pairs += [(msg.policy, "policy"), (msg.log_alpha, "log_alpha")]
         for array, group in pairs:
             if array.shape != (flat[group].numel(),) or not np.isfinite(array).all():
+                return False
+            if group != "mean_std" and array.size and np.abs(array).max() > MAX_ABS_GRADIENT:
                 return False
         return 0 <= msg.version <= self.version
 

@@ -59,6 +59,7 @@ class ActorDriver:
             "episodes": r.episodes,
             "weight_version": r.version,
             "paused": self.paused,
+            "rejected": r.rejected,
         }
 
     def finish(self) -> None:
@@ -85,7 +86,7 @@ class BufferDriver:
             "inserted": r.replay.inserted,
             "sampled": r.sampled,
             "refused": r.refused,
-            "rejected_chunks": r.rejected,
+            "rejected": r.rejected,
             "accepting": float(r.accepts_inserts()),
         }
 
@@ -113,7 +114,7 @@ class LearnerDriver:
             "updates": r.steps,
             "weight_version": r.model.version,
             "starved": r.starved,
-            "rejected_batches": r.rejected,
+            "rejected": r.rejected,
         }
 
     def finish(self) -> None:
@@ -141,6 +142,7 @@ class OwnerDriver:
         except CheckpointError:
             return 0
         self.role.restore(state["owner"])
+        print(f"owner: resumed from checkpoint at version {self.role.version}", flush=True)
         return self.role.version
 
     def step(self) -> bool:
@@ -163,7 +165,7 @@ class OwnerDriver:
             "updates": r.version,
             "weight_version": r.version,
             "stale_dropped": r.stale_dropped,
-            "rejected_gradients": r.rejected,
+            "rejected": r.rejected,
             "resumed_from": self.resumed_from,
         }
         values.update(r.last_stats)
@@ -198,7 +200,8 @@ class EvaluatorDriver:
         return True
 
     def counters(self) -> dict[str, float]:
-        return {"weight_version": self.role.version, "evaluations": self.role.evaluations}
+        r = self.role
+        return {"weight_version": r.version, "evaluations": r.evaluations, "rejected": r.rejected}
 
     def finish(self) -> None:
         self.env.close()

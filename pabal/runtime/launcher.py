@@ -8,11 +8,12 @@ telemetry, shows progress, and ends the run at the budget by telling every proce
 from __future__ import annotations
 
 import signal
+import socket
 import threading
 import time
 from pathlib import Path
 
-from pabal.config import TrainConfig, placement
+from pabal.config import ConfigError, TrainConfig, placement
 from pabal.messages import Control, EpisodeMessage, EvalMessage, Heartbeat
 from pabal.progress import TrainingProgress
 from pabal.rundir import RunDir
@@ -37,6 +38,25 @@ def describe_plan(cfg: TrainConfig, config_path: Path) -> str:
             argv = worker_argv(config_path, role, index)
             lines.append(f"  {role}:{index}  {' '.join(argv[1:])}")
     return "\n".join(lines)
+
+
+def check_listen_free(cfg: TrainConfig) -> None:
+    """Fail early, naming the endpoint, when the router's TCP port is already taken."""
+    for endpoint in cfg.cluster.listen:
+        proto, _, address = endpoint.partition("/")
+        host, _, port = address.rpartition(":")
+        if proto not in ("tcp", "tls") or not port.isdigit():
+            continue
+        family = socket.AF_INET6 if host.startswith("[") else socket.AF_INET
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the router will
+            try:
+                s.bind((host.strip("[]"), int(port)))
+            except OSError as exc:
+                raise ConfigError(
+                    f"cluster.listen: cannot listen on {endpoint} ({exc.strerror}); "
+                    "is another run using it?"
+                ) from None
 
 
 def worker_argv(config_path: Path, role: str, index: int) -> list[str]:

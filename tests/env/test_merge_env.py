@@ -1,0 +1,376 @@
+"""The SUMO merge env end to end: gymnasium contract, built scenarios, determinism, bad input."""
+
+import gc
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pabal.env
+import pytest
+from gymnasium.utils.env_checker import check_env
+from pabal.env import ENV_ID, OnRampMergeEnv, SumoError
+from pabal.env.network import RoadGeometry
+
+pytestmark = pytest.mark.sumo
+G = RoadGeometry()
+EMPTY = (0.0, 0.0, 0.0)
+
+
+@pytest.fixture
+def env():
+    e = OnRampMergeEnv()
+    yield e
+    e.close()
+
+
+@pytest.fixture
+def empty_road():
+    e = OnRampMergeEnv(lane_rates=EMPTY)
+    yield e
+    e.close()
+
+
+def run(e, actions):
+    for a in actions:
+        obs, reward, terminated, truncated, info = e.step(np.asarray(a, dtype=np.float32))
+        if terminated or truncated:
+            return obs, reward, terminated, truncated, info
+    return obs, reward, terminated, truncated, info
+
+
+def test_import_does_not_load_sumo():
+    code = (
+        "import sys, pabal.env; assert 'libsumo' not in sys.modules and 'traci' not in sys.modules"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")
+def test_registered_and_check_env():
+    assert ENV_ID in gym.registry
+    e = gym.make(ENV_ID, density="sparse")
+    try:
+        check_env(e.unwrapped, skip_render_check=True)
+    finally:
+        e.close()
+
+
+def test_spaces(env):
+    assert env.observation_space.shape == (56,) and env.observation_space.dtype == np.float32
+    assert env.action_space.low.tolist() == pytest.approx([-3.0, -0.7])
+    assert env.action_space.high.tolist() == pytest.approx([3.0, 0.7])
+
+
+def test_rollout_stays_in_bounds_and_reports(env):
+    obs, info = env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    outcomes = set()
+    for _ in range(400):
+        assert env.observation_space.contains(obs)
+        action = [rng.uniform(-3, 3), rng.uniform(-0.05, 0.05)]
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert np.isfinite(reward)
+        assert reward == pytest.approx(sum(info["reward_terms"].values()))
+        assert set(info) >= {"outcome", "is_success", "distance", "reward_terms", "ego_state"}
+        if terminated or truncated:
+            outcomes.add(info["outcome"])
+            assert info["outcome"] != "running"
+            obs, info = env.reset()
+            assert info["distance"] == 0.0 and info["outcome"] == "running"
+    assert outcomes
+
+
+def test_initial_state_is_on_the_ramp(env):
+    for seed in range(5):
+        obs, info = env.reset(seed=seed)
+        _x, _y, phi, v = info["ego_state"]
+        assert info["lane"] == 0 and 10.0 <= v <= 20.0
+        assert abs(phi - G.ramp_angle) <= 0.05 + 1e-9
+        assert obs[7] > 0.0  # d_m: away from the mainline
+
+
+def trajectory(e, seed, steps=60):
+    obs, _ = e.reset(seed=seed)
+    out = [obs]
+    for k in range(steps):
+        obs, reward, terminated, truncated, _ = e.step([np.sin(k / 5.0), 0.01 * np.cos(k / 7.0)])
+        out.append(np.append(obs, reward))
+        if terminated or truncated:
+            obs, _ = e.reset()
+            out.append(obs)
+    return out
+
+
+def test_seed_makes_episodes_reproducible(env):
+    a = trajectory(env, 11)
+    b = trajectory(env, 11)
+    c = trajectory(env, 12)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c, strict=False))
+
+
+def test_libsumo_and_traci_agree(env):
+    other = OnRampMergeEnv(backend="traci")
+    try:
+        a, b = trajectory(env, 5, 30), trajectory(other, 5, 30)
+        assert all(np.allclose(x, y) for x, y in zip(a, b, strict=True))
+    finally:
+        other.close()
+
+
+def test_second_libsumo_env_is_a_clear_error(env):
+    env.reset(seed=0)
+    second = OnRampMergeEnv()
+    with pytest.raises(SumoError, match="one simulation per process"):
+        second.reset(seed=0)
+    second.close()
+    env.close()
+    third = OnRampMergeEnv()
+    third.reset(seed=0)
+    third.step([0.0, 0.0])
+    del third  # dropped without close(): its simulation is reclaimed by the next env
+    gc.collect()
+    fourth = OnRampMergeEnv()
+    fourth.reset(seed=0)
+    fourth.close()
+
+
+@pytest.mark.parametrize("bad", [[np.nan, 0.0], [0.0, np.inf], [-np.inf, 0.0]])
+def test_non_finite_action_is_a_value_error(env, bad):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(bad)
+
+
+def test_wrong_action_shape(env):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step([0.0, 0.0, 0.0])
+
+
+def test_out_of_range_action_is_clipped(env):
+    env.reset(seed=4)
+    clipped = env.step([10.0, 5.0])
+    env.reset(seed=4)
+    limit = env.step([3.0, 0.7])
+    assert np.array_equal(clipped[0], limit[0]) and clipped[1] == limit[1]
+
+
+def test_step_after_the_end_needs_reset(empty_road):
+    empty_road.reset(seed=0, options={"ego_state": [240.0, G.accel_center_y, 0.0, 20.0]})
+    *_, terminated, _, _ = run(empty_road, [[0.0, 0.0]] * 20)
+    assert terminated
+    with pytest.raises(RuntimeError, match="reset"):
+        empty_road.step([0.0, 0.0])
+
+
+def test_success(empty_road):
+    empty_road.reset(seed=0, options={"ego_state": [150.0, -12.5, 0.05, 20.0]})
+    _obs, reward, terminated, truncated, info = run(empty_road, [[0.0, 0.0]] * 60)
+    assert info["outcome"] == "success" and info["is_success"]
+    assert terminated and not truncated and reward == 1000.0
+    x, y, _phi, _ = info["ego_state"]
+    assert y - 0.9 >= G.main_right_y - 0.3 and x < G.accel_end_x
+    assert info["distance"] > 0
+
+
+def test_no_success_with_a_steep_heading(empty_road):
+    empty_road.reset(seed=0, options={"ego_state": [120.0, -12.5, 0.3, 10.0]})
+    _, reward, _terminated, _, info = run(empty_road, [[0.0, 0.0]] * 80)
+    assert info["outcome"] == "off_road" and reward == -200.0  # crossed all lanes at 0.3 rad
+
+
+def test_collision_with_a_placed_truck(empty_road):
+    truck_x = 157.0
+    empty_road.reset(
+        seed=0,
+        options={
+            "ego_state": [150.0, -12.0, 0.4, 10.0],
+            "vehicles": [("truck", 1, truck_x, 0.0)],
+        },
+    )
+    others = empty_road.world().others
+    assert len(others) == 1
+    assert others[0, :2] == pytest.approx([truck_x, G.lane_center_y(1)], abs=0.5)
+    _, reward, terminated, _, info = run(empty_road, [[0.0, 0.0]] * 30)
+    assert info["outcome"] == "collision" and terminated and reward == -200.0
+
+
+def test_end_of_the_acceleration_lane(empty_road):
+    empty_road.reset(seed=0, options={"ego_state": [230.0, G.accel_center_y, 0.0, 20.0]})
+    _, reward, terminated, _, info = run(empty_road, [[0.0, 0.0]] * 30)
+    assert info["outcome"] == "accel_lane_end" and terminated and reward == -200.0
+    assert info["ego_state"][0] + 2.4 >= G.accel_end_x
+
+
+def test_off_road_from_the_ramp(empty_road):
+    empty_road.reset(seed=0)
+    _, _, terminated, _, info = run(empty_road, [[0.0, -0.7]] * 30)
+    assert info["outcome"] == "off_road" and terminated
+
+
+def test_timeout_is_a_truncation(empty_road):
+    empty_road.reset(seed=0, options={"ego_state": [120.0, G.accel_center_y, 0.0, 0.0]})
+    steps = 0
+    while True:
+        _, reward, terminated, truncated, info = empty_road.step([-3.0, 0.0])
+        steps += 1
+        if terminated or truncated:
+            break
+    assert steps == 300 and truncated and not terminated
+    assert info["outcome"] == "timeout" and reward == -200.0
+
+
+def test_safety_reward_flag():
+    e = OnRampMergeEnv(safety_reward=False)
+    try:
+        e.reset(seed=1)
+        for _ in range(5):
+            *_, info = e.step([0.0, 0.0])
+            assert info["reward_terms"]["safe"] == 0.0
+    finally:
+        e.close()
+
+
+def test_world_matches_the_env(env):
+    _obs, info = env.reset(seed=2)
+    world = env.world()
+    assert np.array_equal(world.ego_state, info["ego_state"])
+    assert (world.ego_length, world.ego_width) == (4.8, 1.8)
+    assert world.others.ndim == 2 and world.others.shape[1] == 6
+    assert np.isfinite(world.others).all()
+    assert world.left_edge.shape[1] == world.right_edge.shape[1] == 2
+    assert world.params.dt == pytest.approx(0.1)
+    speeds = world.others[:, 3]
+    assert np.all(speeds >= 0.0) and np.all(world.others[:, 4] >= 4.0)
+
+
+def test_traffic_density_presets():
+    counts = {}
+    for density in ("sparse", "dense"):
+        e = OnRampMergeEnv(density=density)
+        try:
+            e.reset(seed=0)
+            counts[density] = len(e.world().others)
+        finally:
+            e.close()
+    assert counts["dense"] > counts["sparse"] > 0
+
+
+def test_bad_configuration():
+    with pytest.raises(ValueError, match="density"):
+        OnRampMergeEnv(density="rush-hour")
+    with pytest.raises(ValueError, match="lane_rates"):
+        OnRampMergeEnv(lane_rates=(0.1, 0.2))
+    with pytest.raises(ValueError, match="backend"):
+        OnRampMergeEnv(backend="grpc")
+
+
+def test_sumo_failure_mid_episode_is_reported_and_reset_recovers(env):
+    env.reset(seed=0)
+    env._api.vehicle.remove("ego")
+    with pytest.raises(SumoError, match="SUMO failed during step"):
+        env.step([0.0, 0.0])
+    obs, _info = env.reset()
+    assert env.observation_space.contains(obs)
+    env.step([0.0, 0.0])
+
+
+def test_rgb_array_render():
+    e = OnRampMergeEnv(render_mode="rgb_array")
+    try:
+        e.reset(seed=0)
+        frame = e.render()
+        assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+        assert frame.shape[1] == 1280
+        ego = np.all(np.abs(frame.astype(int) - [140, 0, 191]) < 12, axis=-1)
+        assert ego.sum() > 20
+    finally:
+        e.close()
+
+
+def test_package_exports():
+    assert set(pabal.env.DENSITY_PRESETS) == {"sparse", "medium", "dense"}
+    assert len(pabal.env.FLEET) == 4
+
+
+def test_reset_continues_the_running_traffic(env):
+    env.reset(seed=6)
+    for _ in range(3):
+        env.step([0.0, 0.0])
+    before = {tuple(row) for row in env.world().others}
+    env.reset()
+    after = {tuple(row) for row in env.world().others}
+    assert before & after  # the same vehicles at the same places: no reload, no SUMO step
+
+
+def test_close_then_reset_restarts(env):
+    env.reset(seed=0)
+    env.close()
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step([0.0, 0.0])
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+
+
+def test_bad_placed_vehicle(empty_road):
+    with pytest.raises(ValueError, match="type must be one of"):
+        empty_road.reset(seed=0, options={"vehicles": [("bus", 1, 150.0, 20.0)]})
+    with pytest.raises(ValueError, match="finite"):
+        empty_road.reset(seed=0, options={"ego_state": [np.nan, 0.0, 0.0, 0.0]})
+
+
+def test_render_without_mode_returns_none(env):
+    env.reset(seed=0)
+    assert env.render() is None
+
+
+def test_sumo_sees_the_ego_where_the_bicycle_model_put_it(empty_road):
+    empty_road.reset(seed=0, options={"ego_state": [140.0, -12.0, 0.03, 18.0]})
+    for _ in range(5):
+        *_, info = empty_road.step([1.0, 0.01])
+    x, y, phi, _ = info["ego_state"]
+    front = np.array([x + 2.4 * np.cos(phi), y + 2.4 * np.sin(phi)])
+    sumo = empty_road._api.vehicle
+    assert np.allclose(sumo.getPosition("ego"), front, atol=1e-6)
+    assert sumo.getAngle("ego") == pytest.approx(90.0 - np.degrees(phi), abs=1e-6)
+
+
+@pytest.mark.parametrize(("resolution", "yields"), [(1.875, True), (None, False)])
+def test_traffic_reacts_to_an_ego_overlapping_its_lane(resolution, yields):
+    """A cooperative car behind an ego whose left side is 0.55 m into its lane brakes for it
+    under the sublane model; with whole lanes it sees nothing until the ego's centre crosses."""
+    e = OnRampMergeEnv(lane_rates=EMPTY, lateral_resolution=resolution)
+    try:
+        e.reset(
+            seed=0,
+            options={
+                "ego_state": [130.0, -11.9, 0.0, 15.0],
+                "vehicles": [("cooperative", 1, 100.0, 25.0)],
+            },
+        )
+        for _ in range(30):
+            e.step([0.0, 0.0])
+        follower_speed = e.world().others[0, 3]
+    finally:
+        e.close()
+    assert bool(follower_speed < 20.0) == yields
+
+
+def test_human_mode_needs_a_display(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    with pytest.raises(SumoError, match="display"):
+        OnRampMergeEnv(render_mode="human")
+
+
+def test_one_env_per_process_in_a_vector_env():
+    envs = gym.vector.AsyncVectorEnv([lambda: gym.make(ENV_ID, density="sparse")] * 2)
+    try:
+        obs, _ = envs.reset(seed=[1, 2])
+        assert obs.shape == (2, 56)
+        for _ in range(5):
+            obs, reward, *_ = envs.step(np.zeros((2, 2), dtype=np.float32))
+        assert np.isfinite(reward).all() and not np.array_equal(obs[0], obs[1])
+    finally:
+        envs.close()

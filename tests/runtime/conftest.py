@@ -1,0 +1,39 @@
+"""Helpers for tests that use real Zenoh sessions and real processes on loopback."""
+
+from __future__ import annotations
+
+import socket
+
+import pytest
+import zenoh
+
+from pabal.transport.zenoh_transport import ZenohTransport, session_config
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def router():
+    """A Zenoh router on a free loopback port; yields its endpoint."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    session = zenoh.open(session_config("router", listen=[endpoint]))
+    yield endpoint
+    session.close()
+
+
+@pytest.fixture
+def client(router):
+    opened: list[ZenohTransport] = []
+
+    def make(run: str = "test-run", sender: str = "t") -> ZenohTransport:
+        t = ZenohTransport(session_config("client", connect=[router]), run=run, sender=sender)
+        opened.append(t)
+        return t
+
+    yield make
+    for t in opened:
+        t.close()

@@ -1,0 +1,156 @@
+"""A real cluster of processes over Zenoh on loopback, started by pabal-launch."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from pabal.checkpoint import load_latest
+from pabal.messages import Heartbeat
+from pabal.transport import keys
+from pabal.transport.base import Channel
+from pabal.transport.zenoh_transport import ZenohTransport, session_config
+
+from .conftest import free_port
+
+pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
+
+
+def cluster_file(tmp_path: Path, updates: int, **extra) -> tuple[Path, str]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cfg = {
+        "mode": "cluster",
+        "run": {
+            "name": "c",
+            "dir": str(tmp_path / "runs"),
+            "progress": False,
+            "checkpoint_interval_updates": 100,
+            "log_interval_updates": 50,
+        },
+        "env": {"id": "Pendulum-v1", "max_episode_steps": 50},
+        "algo": {"hidden_layers": 1, "hidden_units": 32, "batch_size": 32},
+        "buffer": {
+            "capacity": 5000,
+            "min_fill": 100,
+            "warmup_steps": 100,
+            "samples_per_insert": None,
+        },
+        "topology": {"actors": 1, "buffers": 1, "learners": 1},
+        "eval": {"interval_updates": 100, "episodes": 1, "best_of": 1},
+        "budget": {"updates": updates},
+        "cluster": {"listen": [endpoint], "restart_backoff_s": 0.2},
+    }
+    for key, value in extra.items():
+        cfg[key] = {**cfg.get(key, {}), **value}
+    path = tmp_path / "cluster.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path, endpoint
+
+
+def launch(path: Path, *args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "pabal.cli.launch", str(path), *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def heartbeats(endpoint: str, seconds: float = 2.5) -> dict[tuple[str, int], Heartbeat]:
+    t = ZenohTransport(session_config("client", connect=[endpoint]), run="c", sender="probe")
+    sub = t.subscribe_key(keys.all_heartbeats("c"), Channel.HEARTBEAT)
+    time.sleep(seconds)
+    latest = {(hb.role, hb.index): hb for hb in sub.drain()}
+    t.close()
+    return latest
+
+
+def test_cluster_trains_to_budget_and_checkpoints(tmp_path):
+    path, _ = cluster_file(tmp_path, updates=300)
+    proc = launch(path)
+    out, _ = proc.communicate(timeout=240)
+    assert proc.returncode == 0, out
+    root = tmp_path / "runs" / "c"
+    state = load_latest(root / "checkpoints")
+    assert state["owner"]["version"] >= 300
+    assert all(torch.isfinite(w).all() for w in state["owner"]["weights"].values())
+    metrics = (root / "metrics.csv").read_text()
+    assert "actor/episode_return" in metrics and "eval/score" in metrics
+    assert "learner/critic_loss" in metrics
+    for name in ("owner-0", "actor-0", "buffer-0", "learner-0", "evaluator-0", "router"):
+        assert (root / "logs" / f"{name}.log").exists()
+
+
+def test_killed_actor_is_restarted_and_run_completes(tmp_path):
+    path, endpoint = cluster_file(tmp_path, updates=100_000)
+    proc = launch(path)
+    try:
+        deadline = time.monotonic() + 90
+        beats: dict = {}
+        while time.monotonic() < deadline:
+            beats = heartbeats(endpoint, 1.5)
+            if beats.get(("owner", 0)) and beats[("owner", 0)].counters["updates"] > 20:
+                break
+        actor = beats[("actor", 0)]
+        os.kill(actor.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            beats = heartbeats(endpoint, 1.5)
+            hb = beats.get(("actor", 0))
+            if hb is not None and hb.pid != actor.pid:
+                break
+        assert hb.pid != actor.pid and hb.restarts == 1
+        updates_before = beats[("owner", 0)].counters["updates"]
+        time.sleep(3)
+        assert heartbeats(endpoint, 1.5)[("owner", 0)].counters["updates"] > updates_before
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, out
+    log = (tmp_path / "runs" / "c" / "train.log").read_text()
+    assert "actor:0 exited with -9" in log and "actor:0 restarted (1)" in log
+
+
+def test_resume_continues_from_checkpoint(tmp_path):
+    path, _ = cluster_file(tmp_path, updates=200)
+    first = launch(path)
+    out, _ = first.communicate(timeout=240)
+    assert first.returncode == 0, out
+    root = tmp_path / "runs" / "c"
+    done = load_latest(root / "checkpoints")["owner"]["version"]
+    again = launch(path, "--resume", "--set", "budget.updates=400")
+    out, _ = again.communicate(timeout=240)
+    assert again.returncode == 0, out
+    state = load_latest(root / "checkpoints")
+    assert state["owner"]["version"] >= 400
+    owner_log = (root / "logs" / "owner-0.log").read_text()
+    assert f"resumed from checkpoint at version {done}" in owner_log
+
+
+def test_port_in_use_is_a_clear_error(tmp_path):
+    import socket
+
+    path, endpoint = cluster_file(tmp_path, updates=10)
+    port = int(endpoint.rsplit(":", 1)[1])
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))
+        s.listen()
+        proc = launch(path)
+        out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 2
+    assert "cluster.listen" in out and "Traceback" not in out
+
+
+def test_unknown_node_is_a_clear_error(tmp_path):
+    path, _ = cluster_file(tmp_path, updates=10)
+    proc = launch(path, "--node", "nope")
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and "--node" in out

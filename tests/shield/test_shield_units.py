@@ -1,0 +1,188 @@
+"""Building blocks: the bicycle Jacobian, signed distances, the QP pruning, input checks."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pabal.shield import BicycleParams, SafetyShield, Status, World, bicycle_step
+from pabal.shield.constraints import BarrierModel
+from pabal.shield.core import _reachable
+from pabal.shield.dynamics import bicycle_jacobian, bicycle_step_batch
+from pabal.shield.geometry import RoadEdges
+from pabal.shield.qp import QpSolver
+from shield_reference import barrier, random_scene, signed_distance
+
+PARAMS = BicycleParams()
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    state=st.tuples(st.floats(-50, 50), st.floats(-50, 50), st.floats(-3, 3), st.floats(0.0, 35.0)),
+    action=st.tuples(st.floats(-3, 3), st.floats(-0.7, 0.7)),
+)
+def test_jacobian_matches_central_differences(state, action):
+    state, action = np.array(state), np.array(action)
+    if abs(state[3] + action[0] * PARAMS.dt) < 1e-3:  # the speed clamp's kink
+        return
+    eps = 1e-6
+    numeric = np.stack(
+        [
+            (bicycle_step(state, action + e, PARAMS) - bicycle_step(state, action - e, PARAMS))
+            / (2 * eps)
+            for e in np.eye(2) * eps
+        ],
+        axis=1,
+    )
+    np.testing.assert_allclose(bicycle_jacobian(state, action, PARAMS), numeric, atol=1e-6)
+
+
+def test_batch_step_matches_the_scalar_step():
+    rng = np.random.default_rng(0)
+    state = np.array([3.0, -2.0, 0.4, 0.2])
+    actions = rng.uniform([-3, -0.7], [3, 0.7], size=(50, 2))
+    batch = bicycle_step_batch(state, actions, PARAMS)
+    for a, row in zip(actions, batch, strict=True):
+        np.testing.assert_allclose(row, bicycle_step(state, a, PARAMS), rtol=0, atol=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), curved=st.booleans())
+def test_signed_distance_matches_the_reference_near_and_far(seed, curved):
+    world = random_scene(seed, 0, curved)
+    road = RoadEdges.build(world.left_edge, world.right_edge)
+    rng = np.random.default_rng(seed)
+    points = world.ego_state[:2] + rng.normal(0.0, 8.0, size=(40, 2))
+    ours = road.signed_distance(points @ np.array([1.0, 1j]))[0]
+    for p, (left, right) in zip(points, ours, strict=True):
+        assert left == pytest.approx(signed_distance(*p, world.left_edge, False), abs=1e-9)
+        assert right == pytest.approx(signed_distance(*p, world.right_edge, True), abs=1e-9)
+
+
+def test_signed_distance_at_a_corner_and_beyond_the_ends():
+    # Left edge turning right by 90 degrees at the origin: the road is the inner quadrant.
+    left = np.array([[-10.0, 0.0], [0.0, 0.0], [0.0, -10.0]])
+    right = np.array([[-10.0, -20.0], [10.0, -20.0]])
+    road = RoadEdges.build(left, right)
+    points = np.array([1 + 1j, -1 - 1j, -30 - 1j, 5 - 30j, 20 - 19j])
+    sd = road.signed_distance(points)[0]
+    np.testing.assert_allclose(sd[:, 0], [-np.sqrt(2), 1.0, 1.0, -5.0, -20.0])
+    # Beyond its ends the right edge continues as a line: y = -20 everywhere.
+    np.testing.assert_allclose(sd[:, 1], [21.0, 19.0, 19.0, -10.0, 1.0])
+
+
+def test_straight_edges_collapse_to_lines_with_the_same_distances():
+    xs = np.array([-50.0, -20.0, -20.0, 0.0, 35.0, 60.0])  # with a repeated point
+    left = np.stack([xs, np.full_like(xs, 4.0)], axis=1)
+    right = np.stack([xs, np.full_like(xs, -4.0)], axis=1)
+    road = RoadEdges.build(left, right)
+    assert len(road.start) == 2
+    near = road.near(0.0 + 0.0j, 5.0)
+    assert near.lines
+    points = np.array([0.5 + 1j, -3 - 3.5j, 2 + 4.5j])
+    np.testing.assert_allclose(near.signed_distance(points)[0], road.signed_distance(points)[0])
+    np.testing.assert_allclose(near.signed_distance(points)[0][:, 0], [3.0, 7.5, -0.5])
+
+
+def test_an_edge_needs_two_distinct_points():
+    world = random_scene(0, 1, False)
+    bad = dataclasses.replace(world, left_edge=np.array([[1.0, 2.0], [1.0, 2.0]]))
+    with pytest.raises(ValueError, match="two distinct points"):
+        SafetyShield().correct(bad, np.zeros(2))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), u=st.tuples(st.floats(-1, 1), st.floats(-1, 1)))
+def test_pruned_rows_cannot_bind_in_the_qp(seed, u):
+    """The QP over the kept rows has the same solution as the QP over every row."""
+    world = random_scene(seed, 6, False)
+    half = np.array([3.0, 0.7])
+    u = np.array(u)
+    road = RoadEdges.build(world.left_edge, world.right_edge)
+    model = BarrierModel.build(world, road, 0.5, 0.0, 3.0)
+    g, jac = model.linearise(u * half)
+    jac_u = jac * half
+    low, high = np.maximum(u - 0.5, -1), np.minimum(u + 0.5, 1)
+    keep = _reachable(g, jac_u, u, low, high)
+    u_star, weight = np.array([0.3, -0.2]), np.array([0.2, 1.0])
+    pruned = QpSolver(1e4, 1e-5).solve(u_star, weight, u, g[keep], jac_u[keep], low, high)
+    full = QpSolver(1e4, 1e-5).solve(u_star, weight, u, g, jac_u, low, high)
+    np.testing.assert_allclose(pruned[0], full[0], atol=1e-6)
+    assert pruned[1] == pytest.approx(full[1], abs=1e-6)
+
+
+def test_out_of_bounds_action_is_brought_into_the_box():
+    left = np.array([[-100.0, 5.0], [100.0, 5.0]])
+    right = np.array([[-100.0, -5.0], [100.0, -5.0]])
+    world = World(np.array([0.0, 0.0, 0.0, 10.0]), 4.5, 1.8, np.zeros((0, 6)), left, right)
+    result = SafetyShield().correct(world, np.array([5.0, 0.0]))
+    assert result.status is Status.CORRECTED
+    np.testing.assert_allclose(result.action, [3.0, 0.0], atol=1e-6)
+
+
+def test_float32_action_that_is_safe_comes_back_exactly():
+    world = random_scene(3, 0, False)
+    action = np.array([0.1, 0.0], dtype=np.float32)
+    if barrier(world, action.astype(float), 0.5).max() <= 0:
+        result = SafetyShield().correct(world, action)
+        assert result.status is Status.UNCHANGED
+        assert np.array_equal(result.action.astype(np.float32), action)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"ego_state": np.zeros(3)}, "ego_state"),
+        ({"others": np.zeros((2, 5))}, "others"),
+        ({"left_edge": np.zeros((1, 2))}, "left_edge"),
+        ({"ego_width": -1.0}, "ego_width"),
+        ({"params": BicycleParams(dt=0.0)}, "params"),
+    ],
+)
+def test_ill_shaped_world_is_a_value_error(change, message):
+    world = dataclasses.replace(random_scene(1, 2, False), **change)
+    with pytest.raises(ValueError, match=message):
+        SafetyShield().correct(world, np.zeros(2))
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"lam": 0.0}, {"lam": 1.5}, {"margin": -0.1}, {"action_low": np.array([1.0, 1.0])}],
+)
+def test_bad_settings_are_a_value_error(kwargs):
+    with pytest.raises(ValueError):
+        SafetyShield(**kwargs)
+
+
+def test_wrong_action_shape_is_a_value_error():
+    with pytest.raises(ValueError, match="shape"):
+        SafetyShield().correct(random_scene(0, 0, False), np.zeros(3))
+
+
+def test_metrics_count_calls_interventions_and_latency():
+    shield = SafetyShield(0.5)
+    rng = np.random.default_rng(4)
+    statuses = []
+    for seed in range(30):
+        world = random_scene(seed, 4, False)
+        statuses.append(shield.correct(world, rng.uniform([-3, -0.7], [3, 0.7])).status)
+    m = shield.metrics()
+    assert m["shield/calls"] == 30
+    assert m["shield/interventions"] == sum(s is not Status.UNCHANGED for s in statuses)
+    assert m["shield/infeasible"] == sum(s is Status.INFEASIBLE for s in statuses)
+    assert 0 < m["shield/solve_ms_p50"] <= m["shield/solve_ms_p99"] <= m["shield/solve_ms_max"]
+    shield.reset_metrics()
+    assert shield.metrics()["shield/calls"] == 0
+
+
+def test_margin_inflates_every_circle():
+    world = random_scene(5, 3, False)
+    road = RoadEdges.build(world.left_edge, world.right_edge)
+    plain = BarrierModel.build(world, road, 1.0, 0.0, 3.0).linearise(np.zeros(2))[0]
+    inflated = BarrierModel.build(world, road, 1.0, 0.25, 3.0).linearise(np.zeros(2))[0]
+    n_veh = 36 * len(world.others)
+    np.testing.assert_allclose(inflated[:n_veh] - plain[:n_veh], 0.5)
+    np.testing.assert_allclose(inflated[n_veh:] - plain[n_veh:], 0.25)
