@@ -5,7 +5,7 @@ VENV ?= .venv
 PYTHON ?= python3
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
-RUN_NAME ?= single-$(shell date +%Y%m%d-%H%M%S)
+RUN_NAME ?= cluster-$(shell date +%Y%m%d-%H%M%S)
 
 .PHONY: run test lint bench
 
@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/pabal-launch configs/single.yaml --set run.name=$(RUN_NAME)
+	$(VENV)/bin/pabal-launch configs/cluster.yaml --set run.name=$(RUN_NAME)
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -1,0 +1,35 @@
+# The default cluster for one machine: the paper's 6 actors, 4 buffers and 6 learners plus the
+# parameter owner and the evaluator, 18 processes talking over Zenoh on loopback.
+# `make run` starts it with a budget that finishes in a few minutes on 2 cores; raise
+# budget.updates (the paper: 1,000,000) for a real run.
+mode: cluster
+run:
+  name: cluster
+  checkpoint_interval_updates: 1000
+  log_interval_updates: 200
+env:
+  id: Pendulum-v1
+  max_episode_steps: 200
+algo:
+  actor_lr: {start: 3.0e-4, end: 3.0e-4}
+  critic_lr: {start: 3.0e-4, end: 3.0e-4}
+  alpha_lr: {start: 3.0e-4, end: 3.0e-4}
+  tau: 0.005
+  reward_scale: 1.0
+buffer:
+  capacity: 200000
+  min_fill: 2000
+  warmup_steps: 2000
+owner:
+  publish_interval: 2
+  max_staleness: 32
+topology:
+  actors: 6
+  buffers: 4
+  learners: 6
+eval:
+  interval_updates: 1000
+budget:
+  updates: 4000
+cluster:
+  listen: ["tcp/127.0.0.1:7447"]
