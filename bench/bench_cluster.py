@@ -1,6 +1,6 @@
 """Distributed-runtime benchmarks: overhead against single-process mode, scaling, wire costs.
 
-    python bench/bench_cluster.py overhead [--seconds 60]   1/1/1 cluster vs single-process
+    python bench/bench_cluster.py overhead [--seconds 60] [--cpus 0]   1/1/1 vs single-process
     python bench/bench_cluster.py scaling  [--seconds 40]   1, 2, 4, 6 actors and learners
     python bench/bench_cluster.py wire                      message sizes, codec cost, latency
 
@@ -13,6 +13,7 @@ noisy: compare ratios within one invocation.
 from __future__ import annotations
 
 import argparse
+import os
 import socket
 import statistics
 import subprocess
@@ -226,7 +227,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("which", choices=["overhead", "scaling", "wire"])
     parser.add_argument("--seconds", type=float, default=40.0)
+    parser.add_argument(
+        "--cpus",
+        type=lambda v: {int(c) for c in v.split(",")},
+        help="pin this script and every process it starts to these CPUs, e.g. 0 (one core: "
+        "the cluster then pays its messaging cost instead of gaining a second core)",
+    )
     args = parser.parse_args()
+    if args.cpus:
+        os.sched_setaffinity(0, args.cpus)  # inherited by every child process
     {
         "overhead": lambda: overhead(args.seconds),
         "scaling": lambda: scaling(args.seconds),

@@ -27,13 +27,14 @@ from pabal.transport.base import Transport
 ENV_MODULES = {"pabal": "pabal.env"}
 
 
-def make_env(cfg: EnvConfig) -> gym.Env:
+def make_env(cfg: EnvConfig, for_eval: bool = False) -> gym.Env:
     """A gymnasium env by id and kwargs, with Box spaces and the configured time limit."""
     namespace = cfg.id.split("/")[0] if "/" in cfg.id else None
     if namespace in ENV_MODULES:
         importlib.import_module(ENV_MODULES[namespace])
     try:
-        env = gym.make(cfg.id, max_episode_steps=cfg.max_episode_steps, **cfg.kwargs)
+        kwargs = {**cfg.kwargs, **cfg.eval_kwargs} if for_eval else cfg.kwargs
+        env = gym.make(cfg.id, max_episode_steps=cfg.max_episode_steps, **kwargs)
     except gym.error.Error as exc:
         raise ConfigError(f"env.id: cannot make {cfg.id!r}: {exc}") from None
     except TypeError as exc:

@@ -39,6 +39,9 @@ class EnvConfig(Strict):
 
     id: str = "Pendulum-v1"
     kwargs: dict[str, Any] = Field(default_factory=dict)
+    # Extra kwargs for the evaluator's env only. Single-process mode runs two envs in one
+    # process; the merge env needs {backend: traci} there, since libsumo allows one per process.
+    eval_kwargs: dict[str, Any] = Field(default_factory=dict)
     # Table 2: max steps per episode. Applied as a TimeLimit (truncation, which bootstraps).
     max_episode_steps: int = Field(default=1000, ge=1)
 

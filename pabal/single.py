@@ -48,7 +48,7 @@ class SingleProcessTrainer:
         device = builder.resolve_device(cfg.run.device)
         self.transport = InProcTransport()
         self.env = builder.make_env(cfg.env)
-        self.eval_env = builder.make_env(cfg.env)
+        self.eval_env = builder.make_env(cfg.env, for_eval=True)
         self.model = builder.build_model(cfg, self.env, device)
         self.owner = builder.build_owner(cfg, self.model, self.transport)
         self.learner = builder.build_learner(cfg, 0, self.model, self.transport, num_buffers=1)

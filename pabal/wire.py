@@ -98,7 +98,8 @@ def decode(data: bytes, expected: type, run: str) -> Envelope:
 def _pack(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         arr = np.ascontiguousarray(value)
-        return {"dtype": arr.dtype.str, "shape": list(arr.shape), "data": arr.tobytes()}
+        data = memoryview(arr).cast("B") if arr.size else b""  # packed without a copy
+        return {"dtype": arr.dtype.str, "shape": list(arr.shape), "data": data}
     if isinstance(value, dict):
         return {k: _pack(v) for k, v in value.items()}
     if isinstance(value, tuple | list):

@@ -55,6 +55,7 @@ class ActorRole:
         self._chunk: list[tuple[np.ndarray, ...]] = []
         self._episode_return = 0.0
         self._episode_length = 0
+        self.last_return: float | None = None
         obs, _ = env.reset(seed=seed)
         self._obs = np.asarray(obs, np.float32)
         self._weights = transport.subscribe(Channel.POLICY)
@@ -134,6 +135,7 @@ class ActorRole:
             outcome=str(info.get("outcome", "")),
         )
         self.transport.publish(Channel.EPISODES, message)
+        self.last_return = self._episode_return
         self._episode_return, self._episode_length = 0.0, 0
         obs, _ = self.env.reset()
         self._obs = np.asarray(obs, np.float32)

@@ -54,7 +54,9 @@ class ActorDriver:
 
     def counters(self) -> dict[str, float]:
         r = self.role
+        last = {} if r.last_return is None else {"last_return": r.last_return}
         return {
+            **last,
             "env_steps": r.env_steps,
             "episodes": r.episodes,
             "weight_version": r.version,
@@ -182,7 +184,7 @@ class EvaluatorDriver:
 
     def __init__(self, cfg: TrainConfig, index: int, transport: ZenohTransport, restarts: int):
         self.cfg = cfg
-        self.env = builder.make_env(cfg.env)
+        self.env = builder.make_env(cfg.env, for_eval=True)
         self.role = builder.build_evaluator(cfg, self.env, transport)
         self._done: int | None = None  # the last interval evaluated (or current at start)
 

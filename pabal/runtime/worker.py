@@ -11,7 +11,6 @@ import argparse
 import signal
 import sys
 import threading
-import time
 from pathlib import Path
 
 from pabal.config import ROLES, ConfigError, TrainConfig, load_config
@@ -21,7 +20,8 @@ from pabal.runtime.telemetry import Heartbeater
 from pabal.transport.base import Channel
 from pabal.transport.zenoh_transport import ZenohTransport, session_config
 
-IDLE_SLEEP_MAX_S = 0.01
+# An idle process wakes when anything arrives, and at least this often.
+IDLE_WAIT_S = 0.05
 
 
 def client_transport(cfg: TrainConfig, sender: str) -> ZenohTransport:
@@ -47,7 +47,6 @@ def serve(cfg: TrainConfig, role: str, index: int, restarts: int) -> int:
     control = transport.subscribe(Channel.CONTROL)
     heart = Heartbeater(transport, role, index, restarts)
     driver = make_driver(cfg, role, index, transport, restarts)
-    idle = 0.0
     try:
         while not stop.is_set():
             did = driver.step()
@@ -56,9 +55,8 @@ def serve(cfg: TrainConfig, role: str, index: int, restarts: int) -> int:
             if any(c.command == "stop" for c in commands):
                 break
             heart.maybe_beat(driver.counters())
-            idle = 0.0 if did else min(IDLE_SLEEP_MAX_S, idle * 2 or 0.0005)
-            if idle:
-                time.sleep(idle)
+            if not did:
+                transport.wait(IDLE_WAIT_S)
         heart.beat(driver.counters(), state="stopping")
         driver.finish()
         heart.beat(driver.counters(), state="stopped")

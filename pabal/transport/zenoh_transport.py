@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import queue
+import threading
 from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
@@ -51,8 +52,16 @@ def session_config(
 class ZenohSubscription:
     """Received payloads, bounded; decoded and validated only when drained."""
 
-    def __init__(self, channel: Channel, run: str, maxlen: int, counts: Counter[str]) -> None:
+    def __init__(
+        self,
+        channel: Channel,
+        run: str,
+        maxlen: int,
+        counts: Counter[str],
+        activity: threading.Event,
+    ) -> None:
         self.channel = channel
+        self.activity = activity
         self.expected = keys.MESSAGE_TYPES[channel]
         self.run = run
         self.payloads: deque[bytes] = deque(maxlen=maxlen)
@@ -64,6 +73,7 @@ class ZenohSubscription:
         if len(self.payloads) == self.payloads.maxlen and self.channel not in KEEP_LAST:
             self._counts[f"dropped/{self.channel.value}"] += 1
         self.payloads.append(sample.payload.to_bytes())
+        self.activity.set()
 
     def drain(self, limit: int | None = None) -> list:
         out = []
@@ -105,8 +115,11 @@ class ZenohTransport:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._seq: Counter[str] = Counter()
         self._declared: list[Any] = []
+        self._subscriptions: list[ZenohSubscription] = []
         self._handlers: dict[str, tuple[Channel, Callable[[Any], Any]]] = {}
         self._queries: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue(PENDING_QUERIES)
+        # Set by Zenoh's threads whenever something arrives, so an idle loop can wake at once.
+        self.activity = threading.Event()
 
     # ------------------------------------------------------------ pub/sub
     def subscribe(self, channel: Channel, index: int | None = None) -> ZenohSubscription:
@@ -114,10 +127,10 @@ class ZenohTransport:
 
     def subscribe_key(self, key_expr: str, channel: Channel) -> ZenohSubscription:
         """Subscribe to any key expression (e.g. every heartbeat) carrying `channel`'s type."""
-        sub = ZenohSubscription(
-            channel, self.run, KEEP_LAST.get(channel, self.queue_size), self._counts
-        )
+        maxlen = KEEP_LAST.get(channel, self.queue_size)
+        sub = ZenohSubscription(channel, self.run, maxlen, self._counts, self.activity)
         self._declared.append(self.session.declare_subscriber(key_expr, sub.on_sample))
+        self._subscriptions.append(sub)
         return sub
 
     def publish(self, channel: Channel, message: Any, index: int | None = None) -> None:
@@ -159,6 +172,7 @@ class ZenohTransport:
                 self._queries.put_nowait((key_expr, query))
             except queue.Full:
                 self._counts[f"dropped/{channel.value}"] += 1
+            self.activity.set()
 
         self._declared.append(self.session.declare_queryable(key_expr, on_query))
 
@@ -205,7 +219,17 @@ class ZenohTransport:
         return None
 
     def counters(self) -> dict[str, int]:
-        return dict(self._counts)
+        """Drops, rejections and gaps so far, and the current depth of every inbound queue."""
+        depths: Counter[str] = Counter()
+        for sub in self._subscriptions:
+            depths[f"queue/{sub.channel.value}"] += len(sub.payloads)
+        depths["queue/requests"] = self._queries.qsize()
+        return {**self._counts, **depths}
+
+    def wait(self, timeout_s: float) -> None:
+        """Sleep until a message or query arrives, or `timeout_s` passes."""
+        self.activity.wait(timeout_s)
+        self.activity.clear()
 
     def close(self) -> None:
         for declared in self._declared:
