@@ -160,7 +160,7 @@ def wire() -> None:
     model = DSACModel(56, torch.tensor([-3.0, -0.7]), torch.tensor([3.0, 0.7]), AlgoConfig())
     w = {g: t.numpy() for g, t in model.weights().items()}
     grad = GradientMessage(
-        0, 0, w["critic"], w["policy"], w["log_alpha"], w["mean_std"], {"a": 1.0}
+        0, 0, 0, w["critic"], w["policy"], w["log_alpha"], w["mean_std"], {"a": 1.0}
     )
     obs = np.zeros((32, 56), np.float32)
     flags = np.zeros(32, np.uint8)
@@ -169,8 +169,8 @@ def wire() -> None:
     )
     cases = {
         "gradients (critic+policy)": grad,
-        "weights, all groups": WeightsMessage(1, w),
-        "weights, policy only": WeightsMessage(1, {"policy": w["policy"]}),
+        "weights, all groups": WeightsMessage(0, 1, w),
+        "weights, policy only": WeightsMessage(0, 1, {"policy": w["policy"]}),
         "transitions, 32 x 56-dim": chunk,
     }
     table = Table(title="message sizes and msgpack codec cost (merge-env nets, 5 x 256)")
@@ -211,7 +211,7 @@ def latency_table(w: dict[str, np.ndarray]) -> None:
         samples = []
         for version in range(200):
             t0 = time.perf_counter()
-            pub.publish(channel, WeightsMessage(version, groups))
+            pub.publish(channel, WeightsMessage(0, version, groups))
             while not sub.drain():
                 time.sleep(0.0001)
             samples.append(time.perf_counter() - t0)

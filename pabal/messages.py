@@ -44,9 +44,10 @@ class TransitionChunk:
 
 @dataclass(frozen=True)
 class GradientMessage:
-    """Flat gradients from a learner, tagged with the weight version they were computed on."""
+    """Flat gradients from a learner, tagged with the weights (incarnation, version) used."""
 
     learner: int
+    incarnation: int
     version: int
     critic: np.ndarray
     policy: np.ndarray | None
@@ -57,8 +58,14 @@ class GradientMessage:
 
 @dataclass(frozen=True)
 class WeightsMessage:
-    """Flat weight vectors by group, stamped with the owner's version (its update count)."""
+    """Flat weight vectors by group, stamped with the owner's incarnation and version.
 
+    The version is the owner's update count. A restarted owner continues from its last
+    checkpoint under a new, larger incarnation, so (incarnation, version) only ever grows
+    even when the version steps back to the checkpoint's.
+    """
+
+    incarnation: int
     version: int
     groups: dict[str, np.ndarray]
 

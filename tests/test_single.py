@@ -114,3 +114,29 @@ def test_cli_trains_and_resumes(tmp_path, tiny):
     assert main([str(path), "--resume", "--set", "budget.env_steps=200"]) == 0
     state = load_latest(cfg.run.dir / cfg.run.name / "checkpoints")
     assert state["actor"]["env_steps"] == 200
+
+
+def test_restarted_owner_outranks_its_former_self():
+    """After a restart from an older checkpoint, receivers still take the owner's weights."""
+    from pabal.algo.dsac import DSACModel
+    from pabal.config import AlgoConfig
+    from pabal.messages import WeightsMessage
+    from pabal.roles.learner import LearnerRole
+    from pabal.transport.base import Channel
+    from pabal.transport.inproc import InProcTransport
+
+    cfg = AlgoConfig(hidden_layers=1, hidden_units=8)
+    low, high = torch.tensor([-1.0]), torch.tensor([1.0])
+    transport = InProcTransport()
+    model = DSACModel(3, low, high, cfg)
+    learner = LearnerRole(0, model, transport, num_buffers=1, batch_size=4, seed=0)
+    groups = {g: w.numpy().copy() for g, w in model.weights().items()}
+    transport.publish(Channel.WEIGHTS, WeightsMessage(incarnation=1, version=500, groups=groups))
+    learner.update()
+    assert (model.incarnation, model.version) == (1, 500)
+    transport.publish(Channel.WEIGHTS, WeightsMessage(incarnation=1, version=400, groups=groups))
+    learner.update()
+    assert model.version == 500  # an older version of the same life is ignored
+    transport.publish(Channel.WEIGHTS, WeightsMessage(incarnation=2, version=300, groups=groups))
+    learner.update()
+    assert (model.incarnation, model.version) == (2, 300)  # a new life wins, at a lower version

@@ -63,6 +63,7 @@ class DSACModel(nn.Module):
         # DSAC-T's running mean of sigma per critic; 0 (never a real sigma) until the first batch.
         self.mean_std = nn.Parameter(torch.zeros(n_critics), requires_grad=False)
         self.version = 0
+        self.incarnation = 0  # which life of the parameter owner the version belongs to
         self._flatten()
 
     def _flatten(self) -> None:
@@ -85,11 +86,15 @@ class DSACModel(nn.Module):
         """Flat weight vectors by group (views: copy before the owner's next update)."""
         return {g: self.flat[g].data.detach() for g in groups}
 
-    def load_weights(self, weights: dict[str, torch.Tensor], version: int) -> None:
-        """Load some or all groups, and take the version they belong to."""
+    def load_weights(
+        self, weights: dict[str, torch.Tensor], version: int, incarnation: int | None = None
+    ) -> None:
+        """Load some or all groups, and take the version (and incarnation) they belong to."""
         for g, values in weights.items():
             self.flat[g].load(values.to(self.flat[g].data.device))
         self.version = version
+        if incarnation is not None:
+            self.incarnation = incarnation
 
 
 @dataclass(frozen=True)

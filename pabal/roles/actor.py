@@ -48,6 +48,7 @@ class ActorRole:
         self.rng = np.random.default_rng(seed)
         self.generator = torch.Generator().manual_seed(seed)
         self.version = -1
+        self.incarnation = -1
         self.rejected = 0
         self.env_steps = 0
         self.episodes = 0
@@ -93,10 +94,12 @@ class ActorRole:
     def update(self) -> None:
         """Take the newest policy weights, if newer than ours."""
         received: list[WeightsMessage] = self._weights.drain()
-        if received and received[-1].version > self.version:
-            latest = received[-1]
+        if not received:
+            return
+        latest = received[-1]
+        if (latest.incarnation, latest.version) > (self.incarnation, self.version):
             if load_policy(self.policy, latest.groups.get("policy")):
-                self.version = latest.version
+                self.incarnation, self.version = latest.incarnation, latest.version
             else:
                 self.rejected += 1
 

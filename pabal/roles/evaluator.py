@@ -37,15 +37,19 @@ class EvaluatorRole:
         self.best_of = best_of
         self.seed = seed
         self.version = -1
+        self.incarnation = -1
         self.rejected = 0
         self.evaluations = 0
         self._weights = transport.subscribe(Channel.POLICY)
 
     def update(self) -> None:
         received: list[WeightsMessage] = self._weights.drain()
-        if received and received[-1].version > self.version:
-            if load_policy(self.policy, received[-1].groups.get("policy")):
-                self.version = received[-1].version
+        if not received:
+            return
+        latest = received[-1]
+        if (latest.incarnation, latest.version) > (self.incarnation, self.version):
+            if load_policy(self.policy, latest.groups.get("policy")):
+                self.incarnation, self.version = latest.incarnation, latest.version
             else:
                 self.rejected += 1
 

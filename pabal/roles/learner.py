@@ -42,11 +42,13 @@ class LearnerRole:
 
     def update(self) -> None:
         received: list[WeightsMessage] = self._weights.drain()
-        if received and received[-1].version > self.model.version:
-            latest = received[-1]
+        if not received:
+            return
+        latest = received[-1]
+        if (latest.incarnation, latest.version) > (self.model.incarnation, self.model.version):
             groups = {g: torch.from_numpy(v) for g, v in latest.groups.items()}
             try:
-                self.model.load_weights(groups, latest.version)
+                self.model.load_weights(groups, latest.version, latest.incarnation)
             except (KeyError, ValueError):
                 self.rejected += 1
 
@@ -93,6 +95,7 @@ class LearnerRole:
 
         return GradientMessage(
             learner=self.index,
+            incarnation=self.model.incarnation,
             version=grads.version,
             critic=host(grads.critic),
             policy=host(grads.policy),

@@ -52,7 +52,8 @@ class ParameterOwnerRole:
         if not self._fits(msg):
             self.rejected += 1
             return False
-        if self.version - msg.version > self.max_staleness:
+        stale = self.version - msg.version > self.max_staleness
+        if stale or msg.incarnation != self.model.incarnation:
             self.stale_dropped += 1
             return False
         self.optimizer.apply(_to_gradients(msg, self.model.log_alpha.device))
@@ -74,7 +75,9 @@ class ParameterOwnerRole:
                 return False
             if group != "mean_std" and array.size and np.abs(array).max() > MAX_ABS_GRADIENT:
                 return False
-        return 0 <= msg.version <= self.version
+        if msg.version < 0:
+            return False
+        return msg.incarnation != self.model.incarnation or msg.version <= self.version
 
     def publish(self) -> None:
         """Broadcast the current weights (all groups to learners, the policy to actors)."""
@@ -87,7 +90,9 @@ class ParameterOwnerRole:
         """A copy of the requested weight groups at the current version."""
         weights = self.model.weights(groups)
         copies = {g: w.detach().cpu().numpy().copy() for g, w in weights.items()}
-        return WeightsMessage(version=self.version, groups=copies)
+        return WeightsMessage(
+            incarnation=self.model.incarnation, version=self.version, groups=copies
+        )
 
     def save(self) -> dict[str, Any]:
         return {

@@ -6,6 +6,7 @@ its own needs (its own env or model, checkpoints, throttling, counters for its h
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Protocol
 
@@ -133,6 +134,8 @@ class OwnerDriver:
         self.model = builder.build_model(cfg, env, device)
         env.close()
         self.role = builder.build_owner(cfg, self.model, transport)
+        # Each life of the owner gets a larger incarnation than the last (see WeightsMessage).
+        self.model.incarnation = time.time_ns() // 1000
         self.directory = Path(cfg.run.dir) / cfg.run.name / "checkpoints"
         self.resumed_from = self._restore()
         self._last_checkpoint = self.role.version

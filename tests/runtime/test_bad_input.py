@@ -26,11 +26,13 @@ RUN = "c"
 
 def malformed(rng: np.random.Generator) -> list[bytes]:
     """One of each kind of bad payload."""
-    good = encode(WeightsMessage(1, {"policy": np.ones(4, np.float32)}), RUN, "evil", 0)
+    good = encode(WeightsMessage(0, 1, {"policy": np.ones(4, np.float32)}), RUN, "evil", 0)
     envelope = msgpack.unpackb(good)
     wrong_schema = msgpack.packb({**envelope, "v": 999})
-    other_run = encode(WeightsMessage(1, {"policy": np.ones(4, np.float32)}), "not-c", "evil", 0)
-    nan = encode(WeightsMessage(10**6, {"policy": np.full(4, np.nan, np.float32)}), RUN, "evil", 0)
+    other_run = encode(WeightsMessage(0, 1, {"policy": np.ones(4, np.float32)}), "not-c", "evil", 0)
+    nan = encode(
+        WeightsMessage(0, 10**6, {"policy": np.full(4, np.nan, np.float32)}), RUN, "evil", 0
+    )
     huge = msgpack.packb(
         {
             **envelope,
@@ -60,11 +62,13 @@ def wrong_shapes() -> list[tuple[Channel, int | None, object]]:
         np.zeros(2, np.uint8),
         np.zeros(2, np.uint8),
     )
-    bad_grad = GradientMessage(0, 0, np.ones(7, np.float32), None, None, np.ones(1, np.float32), {})
-    huge_grad = GradientMessage(
-        0, 0, np.full(7, 1e30, np.float32), None, None, np.ones(1, np.float32), {}
+    bad_grad = GradientMessage(
+        0, 0, 0, np.ones(7, np.float32), None, None, np.ones(1, np.float32), {}
     )
-    bad_weights = WeightsMessage(10**9, {"policy": np.ones(3, np.float32)})
+    huge_grad = GradientMessage(
+        0, 0, 0, np.full(7, 1e30, np.float32), None, None, np.ones(1, np.float32), {}
+    )
+    bad_weights = WeightsMessage(2**62, 10**9, {"policy": np.ones(3, np.float32)})
     return [
         (Channel.TRANSITIONS, 0, bad_chunk),
         (Channel.GRADIENTS, None, bad_grad),

@@ -41,9 +41,12 @@ def chunk(n: int = 3) -> TransitionChunk:
 
 EXAMPLES = [
     chunk(),
-    GradientMessage(0, 7, np.ones(5, np.float32), None, None, np.zeros(1, np.float32), {"a": 1.0}),
+    GradientMessage(
+        0, 0, 7, np.ones(5, np.float32), None, None, np.zeros(1, np.float32), {"a": 1.0}
+    ),
     GradientMessage(
         2,
+        0,
         8,
         np.ones(5, np.float32),
         np.ones(3, np.float32),
@@ -51,7 +54,7 @@ EXAMPLES = [
         np.zeros(2, np.float32),
         {},
     ),
-    WeightsMessage(3, {"policy": np.ones(10, np.float32)}),
+    WeightsMessage(1, 3, {"policy": np.ones(10, np.float32)}),
     EpisodeMessage(0, 100, -3.5, 50, "success"),
     EvalMessage(4, 10, (1.0, 2.0), 1.5, ("success", "timeout")),
     Heartbeat("actor", 0, "host", 123, "running", 1.5, 0, {"env_steps": 10.0}),

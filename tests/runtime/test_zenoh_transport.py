@@ -40,7 +40,7 @@ def test_weights_keep_only_the_newest(client):
     sub = b.subscribe(Channel.WEIGHTS)
     wait_for(lambda: a.wanted(Channel.WEIGHTS))
     for v in range(20):
-        a.publish(Channel.WEIGHTS, WeightsMessage(v, {"policy": np.full(4, v, np.float32)}))
+        a.publish(Channel.WEIGHTS, WeightsMessage(0, v, {"policy": np.full(4, v, np.float32)}))
     time.sleep(0.3)
     got = sub.drain()
     assert len(got) == 1 and got[0].version == 19
