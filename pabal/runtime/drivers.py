@@ -20,6 +20,9 @@ from pabal.transport import keys
 from pabal.transport.base import Channel
 from pabal.transport.zenoh_transport import ZenohTransport
 
+# Weights are broadcast again after this long without an update.
+REPUBLISH_S = 0.5
+
 
 class Driver(Protocol):
     def step(self) -> bool: ...
@@ -139,6 +142,8 @@ class OwnerDriver:
         self.directory = Path(cfg.run.dir) / cfg.run.name / "checkpoints"
         self.resumed_from = self._restore()
         self._last_checkpoint = self.role.version
+        self._published_version = self.role.version
+        self._published_at = time.monotonic()
         self.role.publish()
 
     def _restore(self) -> int:
@@ -155,9 +160,18 @@ class OwnerDriver:
         interval = self.cfg.run.checkpoint_interval_updates
         if self.role.version - self._last_checkpoint >= interval:
             self.checkpoint()
-        if not did and self.role.version == self.resumed_from:
-            self.role.publish()  # until the first gradient, keep newcomers supplied
+        self._republish_when_quiet()
         return did
+
+    def _republish_when_quiet(self) -> None:
+        """With no updates for a while (no learner yet, or all restarting), repeat the weights
+        so that a newly started learner or actor is not left waiting for the next update."""
+        now = time.monotonic()
+        if self.role.version != self._published_version:
+            self._published_version, self._published_at = self.role.version, now
+        elif now - self._published_at > REPUBLISH_S:
+            self.role.publish()
+            self._published_at = now
 
     def checkpoint(self) -> None:
         state = {"owner": self.role.save()}

@@ -13,6 +13,8 @@ import threading
 import time
 from pathlib import Path
 
+import zenoh
+
 from pabal.config import ConfigError, TrainConfig, placement
 from pabal.messages import Control, EpisodeMessage, EvalMessage, Heartbeat
 from pabal.progress import TrainingProgress
@@ -22,7 +24,7 @@ from pabal.runtime.worker import client_transport
 from pabal.transport import keys
 from pabal.transport.base import Channel
 
-POLL_S = 0.2
+POLL_S = 0.1
 EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 
@@ -178,7 +180,15 @@ class Launcher:
             signal.signal(sig, self._on_signal)
         self._add_processes()
         self.supervisor.start_all()
-        transport = client_transport(self.cfg, f"launcher-{self.node}")
+        try:
+            transport = client_transport(self.cfg, f"launcher-{self.node}")
+        except zenoh.ZError:  # no router within the connect timeout: stop what was started
+            self.supervisor.stop_all(self.cfg.cluster.shutdown_timeout_s)
+            where = ", ".join(self.cfg.cluster.endpoints)
+            message = f"cannot reach the Zenoh router at {where}; is {self.cfg.cluster.leader} up?"
+            self.run_dir.log(message)
+            print(f"pabal-launch: error: {message}")
+            return EXIT_FAILED
         control = transport.subscribe(Channel.CONTROL)
         recorder = Recorder(self.cfg, self.run_dir, transport) if self.leader else None
         progress = TrainingProgress(self.cfg, enabled=self.cfg.run.progress and self.leader)

@@ -46,6 +46,7 @@ def serve(cfg: TrainConfig, role: str, index: int, restarts: int) -> int:
     transport = client_transport(cfg, f"{role}-{index}")
     control = transport.subscribe(Channel.CONTROL)
     heart = Heartbeater(transport, role, index, restarts)
+    heart.beat({}, state="starting")  # visible at once, before the (slower) role build
     driver = make_driver(cfg, role, index, transport, restarts)
     try:
         while not stop.is_set():

@@ -87,7 +87,7 @@ def test_malformed_messages_are_rejected_and_counted(tmp_path):
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline:
             before = heartbeats(endpoint, 1.5)
-            if before.get(("owner", 0)) and before[("owner", 0)].counters["updates"] > 10:
+            if before.get(("owner", 0)) and before[("owner", 0)].counters.get("updates", -1) > 10:
                 break
         targets = [
             keys.key(RUN, ch, i)
@@ -124,7 +124,9 @@ def test_malformed_messages_are_rejected_and_counted(tmp_path):
         assert total_rejected >= 40 * 6, after
         assert after[("buffer", 0)].counters["rejected"] >= 40
         assert after[("owner", 0)].counters["rejected"] >= 80
-        assert after[("owner", 0)].counters["updates"] > before[("owner", 0)].counters["updates"]
+        assert after[("owner", 0)].counters.get("updates", -1) > before[("owner", 0)].counters.get(
+            "updates", -1
+        )
         print(f"sent {sent} malformed messages; rejected {total_rejected:.0f}")
     finally:
         evil.close()

@@ -97,7 +97,7 @@ def test_killed_actor_is_restarted_and_run_completes(tmp_path):
         beats: dict = {}
         while time.monotonic() < deadline:
             beats = heartbeats(endpoint, 1.5)
-            if beats.get(("owner", 0)) and beats[("owner", 0)].counters["updates"] > 20:
+            if beats.get(("owner", 0)) and beats[("owner", 0)].counters.get("updates", -1) > 20:
                 break
         actor = beats[("actor", 0)]
         os.kill(actor.pid, signal.SIGKILL)
@@ -108,9 +108,9 @@ def test_killed_actor_is_restarted_and_run_completes(tmp_path):
             if hb is not None and hb.pid != actor.pid:
                 break
         assert hb.pid != actor.pid and hb.restarts == 1
-        updates_before = beats[("owner", 0)].counters["updates"]
+        updates_before = beats[("owner", 0)].counters.get("updates", -1)
         time.sleep(3)
-        assert heartbeats(endpoint, 1.5)[("owner", 0)].counters["updates"] > updates_before
+        assert heartbeats(endpoint, 1.5)[("owner", 0)].counters.get("updates", -1) > updates_before
     finally:
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=120)

@@ -1,0 +1,549 @@
+"""`pabal-monitor runs/<name>`: what a finished or stopped run did, and its training curves.
+
+Reads only the run directory (config.yaml, metrics.csv, train.log, checkpoints/latest.json),
+so it works the same for single-process and cluster runs, on any machine that has a copy.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+from rich.text import Text
+
+from pabal.config import TrainConfig, load_config
+from pabal.messages import EvalMessage
+from pabal.monitor.state import SUPERSEDED, jsonable
+from pabal.monitor.view import duration, si
+
+COLUMNS = ["time", "env_steps", "updates", "name", "value"]
+RUN_FILES = ("metrics.csv", "train.log", "config.yaml")
+RECENT_EPISODES = 20
+LOSS_KEYS = ("learner/critic_loss", "learner/policy_loss")
+LOG_TIME = "%Y-%m-%d %H:%M:%S"
+STARTS = re.compile(r"^(start at updates=|node \S+: started)")
+ENDS = re.compile(r"^(stop at updates=|node \S+: stopped)")
+RESTARTED = re.compile(r"^(\S+) restarted \((\d+)\)")
+EXITED = re.compile(r"^(\S+) exited with (-?\d+)")
+AT_UPDATES = re.compile(r"(?:stop|budget reached) at updates=(\d+)(?: env_steps=(\d+))?")
+
+
+class SummaryError(Exception):
+    """The run directory cannot be read; one printable line."""
+
+
+@dataclass(frozen=True)
+class Row:
+    time: float
+    env_steps: int
+    updates: int
+    name: str
+    value: float
+
+
+@dataclass(frozen=True)
+class LogLine:
+    when: datetime
+    text: str
+
+
+@dataclass(frozen=True)
+class EvalPoint:
+    updates: int
+    env_steps: int
+    score: float
+    return_mean: float | None
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """Everything `pabal-monitor runs/<name>` prints (and `--json` emits)."""
+
+    name: str
+    path: str
+    mode: str | None
+    env: str | None
+    topology: dict[str, int]
+    status: str
+    budget_updates: int | None
+    budget_env_steps: int | None
+    updates: int
+    env_steps: int
+    episodes: int
+    sessions: int
+    wall_time_s: float | None
+    env_steps_per_s: float | None
+    updates_per_s: float | None
+    evaluations: int
+    final_eval: EvalPoint | None
+    best_eval: EvalPoint | None
+    final_outcomes: dict[str, float]
+    recent_return: float | None
+    restarts: dict[str, int]
+    exits: dict[str, int]
+    drops: dict[str, float]
+    checkpoint: int | None
+    plots: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return jsonable(asdict(self))
+
+
+# ------------------------------------------------------------------------ reading
+def is_run_dir(path: Path) -> bool:
+    return path.is_dir() and any((path / name).exists() for name in RUN_FILES)
+
+
+def read_rows(run_dir: Path) -> list[Row]:
+    """metrics.csv as rows; wall time made monotonic across resumed sessions."""
+    path = run_dir / "metrics.csv"
+    if not path.exists():
+        return []
+    rows: list[Row] = []
+    offset = last = 0.0
+    try:
+        with open(path, newline="") as f:
+            reader = csv.reader(f)
+            head = next(reader, None)
+            if head is not None and head != COLUMNS:
+                raise SummaryError(f"{path}: expected columns {','.join(COLUMNS)}")
+            for raw in reader:
+                row = _parse_row(raw)
+                if row is None:
+                    continue
+                if row.time + offset < last:  # a resumed run restarts its clock
+                    offset = last
+                last = row.time + offset
+                rows.append(Row(last, row.env_steps, row.updates, row.name, row.value))
+    except OSError as exc:
+        raise SummaryError(f"{path}: cannot read ({exc.strerror})") from None
+    return rows
+
+
+def _parse_row(raw: list[str]) -> Row | None:
+    """None for a line that is not a full row (a run killed mid-write leaves a partial one)."""
+    try:
+        t, steps, updates, name, value = raw
+        return Row(float(t), int(steps), int(updates), name, float(value))
+    except ValueError:
+        return None
+
+
+def read_log(run_dir: Path) -> list[LogLine]:
+    path = run_dir / "train.log"
+    if not path.exists():
+        return []
+    lines = []
+    for raw in path.read_text(errors="replace").splitlines():
+        stamp, text = raw[:19], raw[20:]
+        try:
+            lines.append(LogLine(datetime.strptime(stamp, LOG_TIME), text))
+        except ValueError:
+            continue
+    return lines
+
+
+def read_config(run_dir: Path) -> TrainConfig | None:
+    path = run_dir / "config.yaml"
+    return load_config(path) if path.exists() else None
+
+
+def latest_checkpoint(run_dir: Path) -> int | None:
+    try:
+        entries = json.loads((run_dir / "checkpoints" / "latest.json").read_text())
+        return int(entries[0]["updates"])
+    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        return None
+
+
+def eval_points(rows: Sequence[Row]) -> list[EvalPoint]:
+    """eval/score rows, each with the eval/return_mean written beside it."""
+    means = {(r.updates, r.env_steps): r.value for r in rows if r.name == "eval/return_mean"}
+    return [
+        EvalPoint(r.updates, r.env_steps, r.value, means.get((r.updates, r.env_steps)))
+        for r in rows
+        if r.name == "eval/score"
+    ]
+
+
+def eval_history(run_dir: Path) -> list[EvalMessage]:
+    """Earlier evaluations of a run, for the live view's trend before new ones arrive."""
+    try:
+        rows = read_rows(run_dir)
+    except SummaryError:
+        return []
+    return [
+        EvalMessage(version=p.updates, env_steps=p.env_steps, returns=(), score=p.score)
+        for p in eval_points(rows)
+    ]
+
+
+# ------------------------------------------------------------------------ summarizing
+def split_sessions(lines: Sequence[LogLine]) -> list[list[LogLine]]:
+    """train.log cut where a launch (or resume) starts."""
+    sessions: list[list[LogLine]] = []
+    for line in lines:
+        if STARTS.match(line.text) or not sessions:
+            sessions.append([])
+        sessions[-1].append(line)
+    return sessions
+
+
+def session_status(session: Sequence[LogLine]) -> str:
+    texts = [line.text for line in session]
+    if any(t.startswith("cannot run:") for t in texts):
+        return "failed"
+    if not any(ENDS.match(t) for t in texts):
+        return "unfinished (still running, or killed before it could stop)"
+    if any(t.startswith("interrupted") for t in texts):
+        return "interrupted"
+    if any(t.startswith("budget reached") for t in texts) or texts[0].startswith("start at"):
+        return "finished"
+    return "stopped before the budget"
+
+
+def restart_counts(lines: Sequence[LogLine]) -> tuple[dict[str, int], dict[str, int]]:
+    """Per process: restarts (the supervisor's count, summed over sessions) and exits."""
+    restarts: Counter[str] = Counter()
+    exits: Counter[str] = Counter()
+    for line in lines:
+        if m := RESTARTED.match(line.text):
+            restarts[m.group(1)] += 1
+        elif m := EXITED.match(line.text):
+            exits[m.group(1)] += 1
+    return dict(restarts), dict(exits)
+
+
+def last_values(rows: Sequence[Row], wanted: Any) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for r in rows:
+        if wanted(r.name):
+            out[r.name] = r.value
+    return out
+
+
+def _is_loss(name: str) -> bool:
+    kind, _, channel = name.partition("/")
+    if kind == "gaps":
+        return channel not in SUPERSEDED
+    return kind in ("dropped", "rejected", "send_failed") or name == "owner/stale_dropped"
+
+
+def summarize(run_dir: Path) -> RunSummary:
+    """The summary of `run_dir` (no plots; see `write_plots`)."""
+    cfg = read_config(run_dir)
+    rows = read_rows(run_dir)
+    lines = read_log(run_dir)
+    sessions = split_sessions(lines)
+    evals = eval_points(rows)
+    returns = [r.value for r in rows if r.name == "actor/episode_return"]
+    restarts, exits = restart_counts(lines)
+    updates, env_steps = _progress(rows, lines, latest_checkpoint(run_dir))
+    wall = sum((s[-1].when - s[0].when).total_seconds() for s in sessions) if sessions else None
+    if wall is None and rows:
+        wall = rows[-1].time
+    final_rates = {
+        n.split("/", 1)[1].removesuffix("_rate"): v
+        for n, v in last_values(
+            rows, lambda n: n.startswith("eval/") and n.endswith("_rate")
+        ).items()
+    }
+    return RunSummary(
+        name=run_dir.name if cfg is None else cfg.run.name,
+        path=str(run_dir),
+        mode=None if cfg is None else cfg.mode,
+        env=None if cfg is None else cfg.env.id,
+        topology={} if cfg is None else cfg.topology.model_dump(),
+        status=session_status(sessions[-1]) if sessions else "no train.log",
+        budget_updates=None if cfg is None else cfg.budget.updates,
+        budget_env_steps=None if cfg is None else cfg.budget.env_steps,
+        updates=updates,
+        env_steps=env_steps,
+        episodes=len(returns),
+        sessions=len(sessions),
+        wall_time_s=wall,
+        env_steps_per_s=env_steps / wall if wall else None,
+        updates_per_s=updates / wall if wall else None,
+        evaluations=len(evals),
+        final_eval=evals[-1] if evals else None,
+        best_eval=max(evals, key=lambda p: p.score) if evals else None,
+        final_outcomes=final_rates,
+        recent_return=(
+            sum(returns[-RECENT_EPISODES:]) / len(returns[-RECENT_EPISODES:]) if returns else None
+        ),
+        restarts=restarts,
+        exits=exits,
+        drops=last_values(rows, _is_loss),
+        checkpoint=latest_checkpoint(run_dir),
+    )
+
+
+def _progress(rows: Sequence[Row], lines: Sequence[LogLine], ckpt: int | None) -> tuple[int, int]:
+    """Updates and env steps reached: the most any source (metrics, log, checkpoint) shows."""
+    updates = max([r.updates for r in rows] + [ckpt or 0])
+    steps = max([r.env_steps for r in rows] + [0])
+    for line in lines:
+        if m := AT_UPDATES.search(line.text):
+            updates = max(updates, int(m.group(1)))
+            steps = max(steps, int(m.group(2) or 0))
+    return updates, steps
+
+
+# ------------------------------------------------------------------------ printing
+def _budget(s: RunSummary) -> str:
+    parts = []
+    if s.budget_updates is not None:
+        parts.append(f"updates {s.budget_updates:,}")
+    if s.budget_env_steps is not None:
+        parts.append(f"env steps {s.budget_env_steps:,}")
+    return " · ".join(parts) or "-"
+
+
+def _done(s: RunSummary) -> str:
+    def share(value: int, budget: int | None) -> str:
+        return f" ({100 * value / budget:.0f}%)" if budget else ""
+
+    return (
+        f"updates {s.updates:,}{share(s.updates, s.budget_updates)} · env steps "
+        f"{s.env_steps:,}{share(s.env_steps, s.budget_env_steps)} · {s.episodes:,} episodes"
+    )
+
+
+def _eval(s: RunSummary) -> str:
+    p, best = s.final_eval, s.best_eval
+    if p is None or best is None:
+        return "none"
+    mean = f", mean {p.return_mean:.2f}" if p.return_mean is not None else ""
+    rates = "".join(f", {name} {100 * v:.0f}%" for name, v in s.final_outcomes.items())
+    return (
+        f"score {p.score:.2f}{mean}{rates} at updates {p.updates:,} "
+        f"({s.evaluations} evaluations; best {best.score:.2f} at {best.updates:,})"
+    )
+
+
+def _restarts(s: RunSummary) -> str:
+    if not s.restarts and not s.exits:
+        return "none"
+    names = sorted(set(s.restarts) | set(s.exits))
+    return ", ".join(
+        f"{n} exited {s.exits.get(n, 0)}x, restarted {s.restarts.get(n, 0)}x" for n in names
+    )
+
+
+def _drops(s: RunSummary) -> str:
+    if not s.drops:
+        return "none recorded"
+    return ", ".join(f"{name} {value:,.0f}" for name, value in s.drops.items())
+
+
+def render_summary(s: RunSummary) -> Table:
+    grid = Table.grid(padding=(0, 2))
+    grid.add_column(style="bold", no_wrap=True)
+    grid.add_column(overflow="fold")
+    kind = ", ".join(x for x in (s.mode, s.env) if x)
+    topo = " ".join(f"{n} {role}" for role, n in s.topology.items())
+    status_style = "green" if s.status == "finished" else "yellow"
+    rows: list[tuple[str, str | Text]] = [
+        ("run", f"{s.name} ({kind})" if kind else s.name),
+        ("directory", s.path),
+        ("status", Text(s.status, style=status_style)),
+        ("budget", _budget(s)),
+        ("reached", _done(s)),
+        (
+            "wall time",
+            f"{duration(s.wall_time_s)} in {s.sessions} session(s) · "
+            f"{si(s.env_steps_per_s)} env steps/s · {si(s.updates_per_s)} updates/s",
+        ),
+        ("final eval", _eval(s)),
+        (
+            "training",
+            "-"
+            if s.recent_return is None
+            else f"return {s.recent_return:.2f} "
+            f"(mean of the last {min(s.episodes, RECENT_EPISODES)} episodes)",
+        ),
+        ("restarts", _restarts(s)),
+        ("drops", _drops(s)),
+        ("checkpoint", "none" if s.checkpoint is None else f"updates {s.checkpoint:,}"),
+    ]
+    if s.mode == "cluster" and topo:
+        rows.insert(1, ("topology", topo))
+    if s.plots:
+        rows.append(("plots", ", ".join(s.plots)))
+    for label, value in rows:
+        grid.add_row(label, value)
+    return grid
+
+
+def print_summary(s: RunSummary, console: Console) -> None:
+    console.print(render_summary(s))
+
+
+# ------------------------------------------------------------------------ plots
+def write_plots(run_dir: Path, rows: Sequence[Row] | None = None) -> list[Path]:
+    """Training curves as PNGs in `run_dir/plots/`; a plot without data is not written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = read_rows(run_dir) if rows is None else rows
+    out = run_dir / "plots"
+    out.mkdir(exist_ok=True)
+    written = []
+    for name, draw in PLOTS:
+        fig = draw(plt, rows)
+        if fig is None:
+            continue
+        path = out / f"{name}.png"
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def _by_name(rows: Sequence[Row], name: str) -> list[Row]:
+    return [r for r in rows if r.name == name]
+
+
+def _running_mean(values: Sequence[float], n: int) -> list[float]:
+    out, total = [], 0.0
+    for i, v in enumerate(values):
+        total += v - (values[i - n] if i >= n else 0.0)
+        out.append(total / min(i + 1, n))
+    return out
+
+
+def _plot_eval(plt: Any, rows: Sequence[Row]) -> Any:
+    evals = eval_points(rows)
+    episodes = _by_name(rows, "actor/episode_return")
+    if not evals and not episodes:
+        return None
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if episodes:
+        smooth = _running_mean([r.value for r in episodes], RECENT_EPISODES)
+        ax.plot(
+            [r.env_steps for r in episodes],
+            smooth,
+            color="grey",
+            lw=1,
+            alpha=0.7,
+            label=f"training (mean of {RECENT_EPISODES} episodes)",
+        )
+    if evals:
+        xs = [p.env_steps for p in evals]
+        ax.plot(xs, [p.score for p in evals], marker="o", ms=3, label="evaluation score")
+        means = [(p.env_steps, p.return_mean) for p in evals if p.return_mean is not None]
+        if means:
+            ax.plot(*zip(*means, strict=True), marker=".", ms=3, lw=1, label="evaluation mean")
+    ax.set(xlabel="env steps", ylabel="return", title="Return")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return fig
+
+
+def _plot_outcomes(plt: Any, rows: Sequence[Row]) -> Any:
+    names = sorted(
+        {r.name for r in rows if r.name.startswith("eval/") and r.name.endswith("_rate")}
+    )
+    if not names:
+        return None
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name in names:
+        points = _by_name(rows, name)
+        label = name.split("/", 1)[1].removesuffix("_rate")
+        ax.plot(
+            [r.env_steps for r in points],
+            [100 * r.value for r in points],
+            marker="o",
+            ms=3,
+            label=label,
+        )
+    ax.set(
+        xlabel="env steps",
+        ylabel="% of evaluation episodes",
+        title="Evaluation outcomes",
+        ylim=(-2, 102),
+    )
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return fig
+
+
+def _plot_panels(plt: Any, rows: Sequence[Row], names: Sequence[str], title: str) -> Any:
+    present = [n for n in names if any(r.name == n for r in rows)]
+    if not present:
+        return None
+    fig, axes = plt.subplots(
+        len(present), 1, figsize=(7, 2.4 * len(present) + 0.6), sharex=True, squeeze=False
+    )
+    for ax, name in zip(axes[:, 0], present, strict=True):
+        points = _by_name(rows, name)
+        ax.plot([r.updates for r in points], [r.value for r in points], lw=1)
+        ax.set_ylabel(name.split("/", 1)[1])
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_title(title)
+    axes[-1, 0].set_xlabel("updates")
+    return fig
+
+
+def throughput(rows: Sequence[Row], bins: int = 60) -> list[tuple[float, float, float]]:
+    """(wall time, env steps/s, updates/s) from how fast the counters in metrics.csv grew."""
+    if len(rows) < 2 or rows[-1].time <= rows[0].time:
+        return []
+    t0, span = rows[0].time, rows[-1].time - rows[0].time
+    edges: dict[int, Row] = {}
+    for r in rows:
+        edges[min(int((r.time - t0) / span * bins), bins - 1)] = r  # the last row in each bin
+    points, prev = [], rows[0]
+    for b in sorted(edges):
+        r = edges[b]
+        dt = r.time - prev.time
+        if dt > 0:
+            points.append(
+                (
+                    r.time,
+                    max(r.env_steps - prev.env_steps, 0) / dt,
+                    max(r.updates - prev.updates, 0) / dt,
+                )
+            )
+        prev = r
+    return points
+
+
+def _plot_throughput(plt: Any, rows: Sequence[Row]) -> Any:
+    points = throughput(rows)
+    if not points:
+        return None
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ts = [p[0] for p in points]
+    ax.plot(ts, [p[1] for p in points], label="env steps/s")
+    ax.plot(ts, [p[2] for p in points], label="updates/s")
+    ax.set(xlabel="wall time (s)", ylabel="per second", title="Throughput")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return fig
+
+
+PLOTS = (
+    ("eval_return", _plot_eval),
+    ("success_rate", _plot_outcomes),
+    ("losses", lambda plt, rows: _plot_panels(plt, rows, LOSS_KEYS, "Losses")),
+    (
+        "alpha",
+        lambda plt, rows: _plot_panels(
+            plt, rows, ("learner/alpha", "learner/entropy"), "Temperature α and policy entropy"
+        ),
+    ),
+    ("throughput", _plot_throughput),
+)
