@@ -24,18 +24,30 @@ class CheckpointError(Exception):
 
 
 def save_checkpoint(directory: Path, updates: int, state: dict[str, Any], keep: int) -> Path:
-    """Write `ckpt-<updates>.pt` atomically, point the manifest at it, prune old ones."""
-    directory.mkdir(parents=True, exist_ok=True)
+    """Write `ckpt-<updates>.pt` atomically, point the manifest at it, prune old ones.
+
+    On a full disk or an unwritable directory, raise CheckpointError and leave the previous
+    checkpoints and the manifest exactly as they were.
+    """
     path = directory / f"ckpt-{updates:010d}.pt"
     tmp = path.with_suffix(".pt.tmp")
-    with open(tmp, "wb") as f:
-        torch.save(state, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    entry = {"file": path.name, "updates": updates, "sha256": _sha256(path)}
-    history = [entry] + [e for e in _read_manifest(directory) if e["file"] != path.name]
-    _write_json_atomic(directory / MANIFEST, history[:keep])
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        entry = {"file": path.name, "updates": updates, "sha256": _sha256(path)}
+        history = [entry] + [e for e in _read_manifest(directory) if e["file"] != path.name]
+        _write_json_atomic(directory / MANIFEST, history[:keep])
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        kept = _read_manifest(directory)
+        last = kept[0]["file"] if kept else "none"
+        raise CheckpointError(
+            f"cannot write checkpoint {path} ({exc.strerror or exc}); last good checkpoint: {last}"
+        ) from None
     _prune(directory, {e["file"] for e in history[:keep]})
     return path
 
@@ -49,8 +61,8 @@ def load_latest(directory: Path) -> dict[str, Any]:
             if _sha256(path) != entry["sha256"]:
                 raise CheckpointError("checksum mismatch")
             return torch.load(path, map_location="cpu", weights_only=True)
-        except (OSError, CheckpointError, RuntimeError) as exc:
-            errors.append(f"{path.name}: {exc}")
+        except Exception as exc:  # a missing, corrupt or disallowed file: try the older one
+            errors.append(f"{path.name}: {type(exc).__name__}: {exc}"[:200])
     detail = "; ".join(errors) if errors else "none written yet"
     raise CheckpointError(f"{directory}: no usable checkpoint ({detail})")
 
@@ -71,7 +83,7 @@ def _read_manifest(directory: Path) -> list[dict[str, Any]]:
 
 
 def _write_json_atomic(path: Path, data: Any) -> None:
-    tmp = path.with_suffix(".tmp")
+    tmp = path.with_suffix(".json.tmp")
     with open(tmp, "w") as f:
         json.dump(data, f, indent=1)
         f.flush()
@@ -80,6 +92,7 @@ def _write_json_atomic(path: Path, data: Any) -> None:
 
 
 def _prune(directory: Path, keep: set[str]) -> None:
+    """Remove checkpoints no longer listed, and temporary files left by an interrupted write."""
     for path in directory.glob("ckpt-*.pt*"):
         if path.name not in keep:
             path.unlink(missing_ok=True)

@@ -26,8 +26,11 @@ class RunDir:
         try:
             root.mkdir(parents=True, exist_ok=True)
             self.checkpoints.mkdir(exist_ok=True)
+            probe = self.checkpoints / ".write-test"
+            probe.write_bytes(b"")
+            probe.unlink()
         except OSError as exc:
-            raise ConfigError(f"run.dir: cannot create {root} ({exc.strerror})") from None
+            raise ConfigError(f"run.dir: cannot write in {root} ({exc.strerror})") from None
         if not resume and (self.checkpoints / "latest.json").exists():
             raise ConfigError(
                 f"run.name: {root} already holds a run; pass --resume or pick another run.name"

@@ -6,6 +6,7 @@ The roles are the same classes the distributed runtime runs as processes; they t
 
 from __future__ import annotations
 
+import sys
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,7 +15,7 @@ from typing import Any
 import torch
 
 from pabal import builder
-from pabal.checkpoint import load_latest, save_checkpoint
+from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
 from pabal.config import TrainConfig
 from pabal.messages import EpisodeMessage, EvalMessage
 from pabal.progress import TrainingProgress
@@ -36,6 +37,7 @@ class Summary:
     interrupted: bool
     evaluations: list[EvalMessage] = field(default_factory=list)
     run_dir: Path | None = None
+    checkpoint_error: str | None = None
 
 
 class SingleProcessTrainer:
@@ -85,7 +87,7 @@ class SingleProcessTrainer:
             not self.evaluations or self.evaluations[-1].version != self.owner.version
         ):
             self._evaluate()
-        self._checkpoint()
+        final_error = self._checkpoint()
         self.run_dir.log(f"stop at updates={self.owner.version} env_steps={self.actor.env_steps}")
         return Summary(
             env_steps=self.actor.env_steps,
@@ -94,6 +96,7 @@ class SingleProcessTrainer:
             interrupted=interrupted,
             evaluations=self.evaluations,
             run_dir=self.run_dir.root,
+            checkpoint_error=final_error,
         )
 
     def _iteration(self) -> None:
@@ -153,13 +156,20 @@ class SingleProcessTrainer:
         )
 
     # --------------------------------------------------------- checkpoints
-    def _checkpoint(self) -> None:
-        save_checkpoint(
-            self.run_dir.checkpoints,
-            self.owner.version,
-            self._state(),
-            self.cfg.run.keep_checkpoints,
-        )
+    def _checkpoint(self) -> str | None:
+        """Write a checkpoint; on failure log it, keep training, and return the error."""
+        try:
+            save_checkpoint(
+                self.run_dir.checkpoints,
+                self.owner.version,
+                self._state(),
+                self.cfg.run.keep_checkpoints,
+            )
+        except CheckpointError as exc:
+            self.run_dir.log(f"error: {exc}")
+            print(f"pabal: error: {exc}", file=sys.stderr)
+            return str(exc)
+        return None
 
     def _state(self) -> dict[str, Any]:
         return {

@@ -1,6 +1,8 @@
 """`pabal-launch CONFIG`: start a training run described by a config file.
 
-Exit codes: 0 done, 2 bad config or command line, 130 interrupted (after a final checkpoint).
+Exit codes: 0 done, 1 the run failed (e.g. no final checkpoint could be written, or a cluster
+process kept crashing), 2 bad config or command line, 130 interrupted (after a final
+checkpoint).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from pathlib import Path
 
 from pabal.config import ConfigError, TrainConfig, load_config
 
-EXIT_OK, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 2, 130
+EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -125,6 +127,9 @@ def _train(cfg: TrainConfig, resume: bool) -> int:
         f"{summary.updates:,} updates, {summary.episodes} episodes, last eval {last:.2f}; "
         f"run directory {summary.run_dir}"
     )
+    if summary.checkpoint_error:
+        print(f"pabal-launch: error: final {summary.checkpoint_error}", file=sys.stderr)
+        return EXIT_FAILED
     return EXIT_INTERRUPTED if summary.interrupted else EXIT_OK
 
 

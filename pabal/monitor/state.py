@@ -263,6 +263,8 @@ def transport_losses(counters: Mapping[str, float]) -> tuple[int, int]:
     dropped = rejected = 0.0
     for name, value in counters.items():
         kind, _, channel = name.partition("/")
+        if not channel:  # a role's own counter, not the transport's
+            continue
         if kind in ("dropped", "send_failed") or (kind == "gaps" and channel not in SUPERSEDED):
             dropped += value
         elif kind == "rejected":

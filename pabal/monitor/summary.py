@@ -350,7 +350,7 @@ def render_summary(s: RunSummary) -> Table:
     grid.add_column(style="bold", no_wrap=True)
     grid.add_column(overflow="fold")
     kind = ", ".join(x for x in (s.mode, s.env) if x)
-    topo = " ".join(f"{n} {role}" for role, n in s.topology.items())
+    topo = " · ".join(f"{role} {n}" for role, n in s.topology.items())
     status_style = "green" if s.status == "finished" else "yellow"
     rows: list[tuple[str, str | Text]] = [
         ("run", f"{s.name} ({kind})" if kind else s.name),
@@ -525,13 +525,15 @@ def _plot_throughput(plt: Any, rows: Sequence[Row]) -> Any:
     points = throughput(rows)
     if not points:
         return None
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     ts = [p[0] for p in points]
-    ax.plot(ts, [p[1] for p in points], label="env steps/s")
-    ax.plot(ts, [p[2] for p in points], label="updates/s")
-    ax.set(xlabel="wall time (s)", ylabel="per second", title="Throughput")
-    ax.grid(alpha=0.3)
-    ax.legend()
+    for ax, column, label in ((axes[0], 1, "env steps/s"), (axes[1], 2, "updates/s")):
+        ax.plot(ts, [p[column] for p in points], lw=1)
+        ax.set_ylabel(label)
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+    axes[0].set_title("Throughput")
+    axes[1].set_xlabel("wall time (s)")
     return fig
 
 

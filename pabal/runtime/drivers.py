@@ -140,6 +140,7 @@ class OwnerDriver:
         # Each life of the owner gets a larger incarnation than the last (see WeightsMessage).
         self.model.incarnation = time.time_ns() // 1000
         self.directory = Path(cfg.run.dir) / cfg.run.name / "checkpoints"
+        self.checkpoint_errors = 0
         self.resumed_from = self._restore()
         self._last_checkpoint = self.role.version
         self._published_version = self.role.version
@@ -174,9 +175,14 @@ class OwnerDriver:
             self._published_at = now
 
     def checkpoint(self) -> None:
+        """Write a checkpoint; a failure (full disk) is reported and training goes on."""
         state = {"owner": self.role.save()}
-        save_checkpoint(self.directory, self.role.version, state, self.cfg.run.keep_checkpoints)
         self._last_checkpoint = self.role.version
+        try:
+            save_checkpoint(self.directory, self.role.version, state, self.cfg.run.keep_checkpoints)
+        except CheckpointError as exc:
+            self.checkpoint_errors += 1
+            print(f"owner: error: {exc}", flush=True)
 
     def counters(self) -> dict[str, float]:
         r = self.role
@@ -186,6 +192,7 @@ class OwnerDriver:
             "stale_dropped": r.stale_dropped,
             "rejected": r.rejected,
             "resumed_from": self.resumed_from,
+            "checkpoint_errors": self.checkpoint_errors,
         }
         values.update(r.last_stats)
         for g, opt in r.optimizer.optimizers.items():
