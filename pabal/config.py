@@ -158,6 +158,9 @@ ROLES = ("owner", "evaluator", "buffer", "learner", "actor")
 ROLE_SPEC = re.compile(r"^(owner|evaluator|buffer|learner|actor)(?::(\*|\d+(?:-\d+)?))?$")
 
 
+ENDPOINT = re.compile(r"^(tcp|tls|udp|quic)/(\[[0-9a-fA-F:.]+\]|[A-Za-z0-9.-]+):\d{1,5}$")
+
+
 class NodeConfig(Strict):
     """One machine and the processes it runs, e.g. roles: [owner, "buffer:*", "actor:0-2"]."""
 
@@ -205,6 +208,17 @@ class ClusterConfig(Strict):
     restart_backoff_s: float = Field(default=1.0, gt=0)
     heartbeat_timeout_s: float = Field(default=5.0, gt=0)
     shutdown_timeout_s: float = Field(default=30.0, gt=0)
+
+    @model_validator(mode="after")
+    def _endpoints_parse(self) -> ClusterConfig:
+        for field in ("listen", "connect"):
+            for endpoint in getattr(self, field) or ():
+                if not ENDPOINT.match(endpoint):
+                    raise ValueError(
+                        f"cluster.{field}: {endpoint!r} is not a Zenoh endpoint like "
+                        "tcp/127.0.0.1:7447 or tls/host:7447"
+                    )
+        return self
 
     @property
     def leader(self) -> str:

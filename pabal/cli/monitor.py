@@ -169,6 +169,8 @@ def _live(args: argparse.Namespace) -> int:
         thresholds = Thresholds.from_timeout(cfg.cluster.heartbeat_timeout_s)
         limits = Limits.from_config(cfg)
         expected = expected_processes(cfg)
+    if args.once:
+        thresholds = replace(thresholds, grace_s=min(thresholds.late_s, args.wait))
     tracker = Tracker(run, time.monotonic(), expected, thresholds, limits)
     if cfg is not None and run == cfg.run.name:
         for ev in eval_history(cfg.run.dir / cfg.run.name):

@@ -20,6 +20,8 @@ from pabal.transport.inproc import KEEP_LAST
 
 # Two and a half missed heartbeats: late. `cluster.heartbeat_timeout_s` without one: dead.
 LATE_AFTER_S = 2.5 * HEARTBEAT_INTERVAL_S
+# A process says "starting" once before building its role, and nothing until that is done.
+STARTUP_S = 30.0
 # Rates are averaged over the heartbeats of the last few seconds, so one late beat is no spike.
 RATE_WINDOW_S = 5.0
 EVAL_HISTORY = 64
@@ -54,10 +56,17 @@ class Thresholds:
 
     late_s: float = LATE_AFTER_S
     dead_s: float = 5.0
+    # How long to wait for a first heartbeat before calling a process missing (default
+    # late_s; `--once` with a shorter `--wait` settles when the wait ends).
+    grace_s: float | None = None
 
     @classmethod
     def from_timeout(cls, dead_s: float) -> Thresholds:
         return cls(late_s=min(LATE_AFTER_S, dead_s / 2), dead_s=dead_s)
+
+    @property
+    def first_beat_s(self) -> float:
+        return self.late_s if self.grace_s is None else self.grace_s
 
 
 @dataclass(frozen=True)
@@ -93,7 +102,8 @@ class ProcessView:
 
     role: str
     index: int
-    state: str  # alive, late, dead, stopping, stopped, missing (never reported), waiting
+    # alive, late, dead, starting, stopping, stopped, missing (never reported), waiting
+    state: str
     expected: bool
     node: str | None = None
     host: str | None = None
@@ -210,9 +220,11 @@ class Snapshot:
 def classify(age_s: float | None, reported: str | None, watched_s: float, t: Thresholds) -> str:
     """A process's state from the age of its last heartbeat and what that heartbeat said."""
     if age_s is None:
-        return "waiting" if watched_s < t.late_s else "missing"
+        return "waiting" if watched_s < t.first_beat_s else "missing"
     if reported == "stopped":
         return "stopped"
+    if reported == "starting":  # one beat, then silence while it builds its env and model
+        return "starting" if age_s <= max(t.dead_s, STARTUP_S) else "dead"
     if age_s > t.dead_s:
         return "dead"
     if reported == "stopping":
@@ -299,7 +311,7 @@ def no_cluster_message(snap: Snapshot) -> str | None:
             f"No Zenoh router reachable at {where}{detail}. Is pabal-launch running there, "
             "and is the endpoint right (cluster.connect, or --connect)?"
         )
-    if snap.watched_s < snap.thresholds.late_s:
+    if snap.watched_s < snap.thresholds.first_beat_s:
         return f"Waiting for heartbeats of run '{run}' from {where} ..."
     heard = ", ".join(link.runs_heard)
     other = (
@@ -322,7 +334,7 @@ def changes(prev: Snapshot | None, cur: Snapshot) -> list[str]:
     for p in cur.processes:
         old = before.get((p.role, p.index))
         if old is None:
-            if cur.watched_s > cur.thresholds.late_s and p.pid is not None:
+            if cur.watched_s > cur.thresholds.first_beat_s and p.pid is not None:
                 out.append(f"{p.name} reported for the first time (pid {p.pid})")
             continue
         if old.pid is not None and p.pid is not None and old.pid != p.pid:
@@ -548,7 +560,9 @@ def totals(views: Sequence[ProcessView]) -> Totals:
         env_steps=int(sum(v.env_steps or 0.0 for v in actors)),
         env_steps_rate=_sum_rate(actors, "env_steps"),
         episodes=int(sum(v.counters.get("episodes", 0.0) for v in actors)),
-        updates=None if owner is None or owner.pid is None else int(owner.counters["updates"]),
+        updates=None
+        if owner is None or owner.pid is None
+        else int(owner.counters.get("updates", 0)),
         updates_rate=None if owner is None else owner.rates.get("updates"),
         gradients_rate=_sum_rate(by_role.get("learner", []), "updates"),
         weight_version=None if owner is None else owner.weight_version,

@@ -34,6 +34,7 @@ STATE_STYLE = {
     "late": "yellow",
     "dead": "bold red",
     "missing": "red",
+    "starting": "cyan",
     "stopping": "cyan",
     "stopped": "cyan",
     "waiting": "dim",
