@@ -122,6 +122,7 @@ def build_learner(
         transport,
         num_buffers=num_buffers,
         batch_size=cfg.algo.batch_size,
+        gradients_per_version=cfg.learner.gradients_per_version,
         seed=cfg.run.seed + 3000 * (index + 1),
     )
 

@@ -100,6 +100,14 @@ class ActorConfig(Strict):
     chunk_size: int = Field(default=32, ge=1)
 
 
+class LearnerConfig(Strict):
+    """How learners pace themselves against the parameter owner."""
+
+    # Gradients a learner computes on one weight version before it waits for newer weights.
+    # Keeps learners from flooding a slower owner with gradients that would only go stale.
+    gradients_per_version: int = Field(default=1, ge=1)
+
+
 class OwnerConfig(Strict):
     """How the parameter owner treats gradients and broadcasts weights."""
 
@@ -238,6 +246,7 @@ class TrainConfig(Strict):
     algo: AlgoConfig = AlgoConfig()
     buffer: BufferConfig = BufferConfig()
     actor: ActorConfig = ActorConfig()
+    learner: LearnerConfig = LearnerConfig()
     owner: OwnerConfig = OwnerConfig()
     topology: TopologyConfig = TopologyConfig()
     eval: EvalConfig = EvalConfig()

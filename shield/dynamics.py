@@ -13,6 +13,7 @@ Action (shape (2,)): [a_x, delta]
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +24,8 @@ ACTION_HIGH = np.array([3.0, 0.7])
 
 @dataclass(frozen=True)
 class BicycleParams:
-    """Geometry of the ego: distances from the centre to the front and rear axles (m), time step (s)."""
+    """Geometry of the ego: distances from the centre to the front and rear axles (m), and the
+    time step (s)."""
 
     lf: float = 1.4
     lr: float = 1.6
@@ -84,18 +86,21 @@ def bicycle_jacobian(state: np.ndarray, action: np.ndarray, params: BicycleParam
     a_x, delta = action
     dt = params.dt
     k = params.lr / (params.lf + params.lr)
-    tan_d = np.tan(delta)
-    beta = np.arctan(k * tan_d)
+    tan_d = math.tan(delta)
+    beta = math.atan(k * tan_d)
     dbeta = k * (1.0 + tan_d**2) / (1.0 + (k * tan_d) ** 2)
     moving = v + a_x * dt > 0.0
     v_mid = 0.5 * (v + (v + a_x * dt if moving else 0.0))
     dvmid = 0.5 * dt if moving else 0.0
-    c, s = np.cos(phi + beta), np.sin(phi + beta)
+    c, s = math.cos(phi + beta), math.sin(phi + beta)
     return np.array(
         [
             [dvmid * c * dt, -v_mid * s * dbeta * dt],
             [dvmid * s * dt, v_mid * c * dbeta * dt],
-            [dvmid * np.sin(beta) / params.lr * dt, v_mid * np.cos(beta) * dbeta / params.lr * dt],
+            [
+                dvmid * math.sin(beta) / params.lr * dt,
+                v_mid * math.cos(beta) * dbeta / params.lr * dt,
+            ],
             [2.0 * dvmid, 0.0],
         ]
     )

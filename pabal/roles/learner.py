@@ -26,6 +26,7 @@ class LearnerRole:
         num_buffers: int,
         batch_size: int,
         seed: int,
+        gradients_per_version: int = 1,
     ) -> None:
         self.index = index
         self.model = model
@@ -34,6 +35,9 @@ class LearnerRole:
         self.batch_size = batch_size
         self.device = model.log_alpha.device
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        self.gradients_per_version = gradients_per_version
+        self._on_version: tuple[tuple[int, int], int] = ((-1, -1), 0)
+        self.waiting = 0  # steps spent waiting for newer weights
         self.steps = 0
         self.starved = 0
         self.rejected = 0
@@ -57,6 +61,12 @@ class LearnerRole:
         self.update()
         if self.model.version < 0:  # never compute on weights of unknown version
             return False
+        weights = (self.model.incarnation, self.model.version)
+        done_on, count = self._on_version
+        count = count if done_on == weights else 0
+        if count >= self.gradients_per_version:
+            self.waiting += 1
+            return False
         batch = self._fetch()
         if batch is None:
             self.starved += 1
@@ -66,6 +76,7 @@ class LearnerRole:
             return False
         grads = compute_gradients(self.model, self._to_torch(batch), self.generator)
         self.transport.publish(Channel.GRADIENTS, self._message(grads))
+        self._on_version = (weights, count + 1)
         self.steps += 1
         return True
 

@@ -49,8 +49,11 @@ class ActorDriver:
     def step(self) -> bool:
         beats: list[Heartbeat] = self._buffers.drain()
         for hb in beats:
-            self._accepting[hb.index] = hb.counters.get("accepting", 1.0) > 0
-        if self._accepting and not any(self._accepting.values()):
+            if hb.state == "running":
+                self._accepting[hb.index] = hb.counters.get("accepting", 1.0) > 0
+        # Act only once a buffer is known to listen (Zenoh drops what nobody subscribes to),
+        # and pause while every buffer says learners are behind the replay ratio.
+        if not any(self._accepting.values()):
             self.paused += 1
             self.role.update()
             return False
@@ -119,6 +122,7 @@ class LearnerDriver:
         return {
             "updates": r.steps,
             "weight_version": r.model.version,
+            "waiting": r.waiting,
             "starved": r.starved,
             "rejected": r.rejected,
         }

@@ -25,6 +25,8 @@ REQUEST_TIMEOUT_S = 2.0
 # Superseded or periodic messages may be dropped under congestion; experience, gradients and
 # results must not be, so their publishers block instead.
 DROPPABLE = {Channel.WEIGHTS, Channel.POLICY, Channel.HEARTBEAT}
+# Inbound queue lengths where messages are large (a gradient of the paper's nets is ~2 MB).
+QUEUE_SIZES = {Channel.GRADIENTS: 64}
 PENDING_QUERIES = 64
 
 
@@ -127,7 +129,7 @@ class ZenohTransport:
 
     def subscribe_key(self, key_expr: str, channel: Channel) -> ZenohSubscription:
         """Subscribe to any key expression (e.g. every heartbeat) carrying `channel`'s type."""
-        maxlen = KEEP_LAST.get(channel, self.queue_size)
+        maxlen = KEEP_LAST.get(channel, QUEUE_SIZES.get(channel, self.queue_size))
         sub = ZenohSubscription(channel, self.run, maxlen, self._counts, self.activity)
         self._declared.append(self.session.declare_subscriber(key_expr, sub.on_sample))
         self._subscriptions.append(sub)

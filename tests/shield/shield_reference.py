@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from pabal.shield import ACTION_HIGH, ACTION_LOW, World, bicycle_step
 
 HALF_RANGE = (ACTION_HIGH - ACTION_LOW) / 2

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+from shield_reference import barrier, h_values
+
 from pabal.shield import BicycleParams, SafetyShield, World, bicycle_step
 from pabal.shield.gym_wrapper import ShieldWrapper, shielded_policy
-from shield_reference import barrier, h_values
 
 
 class StoppedCarEnv(gym.Env):

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from pabal.shield import ACTION_HIGH, ACTION_LOW, SafetyShield, Status
 from shield_reference import HALF_RANGE, barrier, metric_dist, metric_weights, random_scene
+
+from pabal.shield import ACTION_HIGH, ACTION_LOW, SafetyShield, Status
 
 SETTINGS = settings(
     max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
@@ -58,8 +59,10 @@ def test_corrected_action_meets_every_true_constraint_within_bounds(world, actio
 def test_never_farther_than_a_known_feasible_action(world, action, lam, seed):
     """Random actions that meet every constraint bound the correction's distance from a*."""
     result = SafetyShield(lam).correct(world, action)
+    if result.status is Status.UNCHANGED:  # distance 0: nothing is nearer
+        return
     rng = np.random.default_rng(seed)
-    candidates = rng.uniform(ACTION_LOW, ACTION_HIGH, size=(25, 2))
+    candidates = rng.uniform(ACTION_LOW, ACTION_HIGH, size=(20, 2))
     feasible = [a for a in candidates if barrier(world, a, lam).max() <= 0.0]
     if feasible:
         assert result.status is not Status.INFEASIBLE

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pabal.shield import ACTION_HIGH, ACTION_LOW, SafetyShield, Status, World, barrier_values
 from shield_reference import barrier
+
+from pabal.shield import ACTION_HIGH, ACTION_LOW, SafetyShield, Status, World, barrier_values
 
 
 def straight_road(half_width: float, y: float = 0.0) -> tuple[np.ndarray, np.ndarray]:

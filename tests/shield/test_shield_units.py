@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from shield_reference import barrier, random_scene, signed_distance
+
 from pabal.shield import BicycleParams, SafetyShield, Status, World, bicycle_step
 from pabal.shield.constraints import BarrierModel
 from pabal.shield.core import _reachable
 from pabal.shield.dynamics import bicycle_jacobian, bicycle_step_batch
-from pabal.shield.geometry import RoadEdges
+from pabal.shield.geometry import CIRCLE_FRACTIONS, CircleCover, RoadEdges
 from pabal.shield.qp import QpSolver
-from shield_reference import barrier, random_scene, signed_distance
 
 PARAMS = BicycleParams()
 
@@ -102,7 +103,7 @@ def test_pruned_rows_cannot_bind_in_the_qp(seed, u):
     half = np.array([3.0, 0.7])
     u = np.array(u)
     road = RoadEdges.build(world.left_edge, world.right_edge)
-    model = BarrierModel.build(world, road, 0.5, 0.0, 3.0)
+    model = BarrierModel.build(world, road, 0.5, CircleCover(), 3.0)
     g, jac = model.linearise(u * half)
     jac_u = jac * half
     low, high = np.maximum(u - 0.5, -1), np.minimum(u + 0.5, 1)
@@ -110,7 +111,9 @@ def test_pruned_rows_cannot_bind_in_the_qp(seed, u):
     u_star, weight = np.array([0.3, -0.2]), np.array([0.2, 1.0])
     pruned = QpSolver(1e4, 1e-5).solve(u_star, weight, u, g[keep], jac_u[keep], low, high)
     full = QpSolver(1e4, 1e-5).solve(u_star, weight, u, g, jac_u, low, high)
-    np.testing.assert_allclose(pruned[0], full[0], atol=1e-6)
+    # Equal up to the interior-point solver's accuracy; a binding dropped row would move it
+    # by the scale of the trust region.
+    np.testing.assert_allclose(pruned[0], full[0], atol=1e-4)
     assert pruned[1] == pytest.approx(full[1], abs=1e-6)
 
 
@@ -181,8 +184,40 @@ def test_metrics_count_calls_interventions_and_latency():
 def test_margin_inflates_every_circle():
     world = random_scene(5, 3, False)
     road = RoadEdges.build(world.left_edge, world.right_edge)
-    plain = BarrierModel.build(world, road, 1.0, 0.0, 3.0).linearise(np.zeros(2))[0]
-    inflated = BarrierModel.build(world, road, 1.0, 0.25, 3.0).linearise(np.zeros(2))[0]
+    plain = BarrierModel.build(world, road, 1.0, CircleCover(), 3.0).linearise(np.zeros(2))[0]
+    cover = CircleCover(margin=0.25)
+    inflated = BarrierModel.build(world, road, 1.0, cover, 3.0).linearise(np.zeros(2))[0]
     n_veh = 36 * len(world.others)
     np.testing.assert_allclose(inflated[:n_veh] - plain[:n_veh], 0.5)
     np.testing.assert_allclose(inflated[n_veh:] - plain[n_veh:], 0.25)
+
+
+@settings(max_examples=30, deadline=None)
+@given(length=st.floats(2.0, 15.0), width=st.floats(1.0, 3.0), seed=st.integers(0, 2**32 - 1))
+def test_footprint_circles_cover_the_rectangle_and_paper_ones_need_not(length, width, seed):
+    centres = CIRCLE_FRACTIONS * length
+    rng = np.random.default_rng(seed)
+    points = rng.uniform([-length / 2, -width / 2], [length / 2, width / 2], size=(200, 2))
+    points = np.vstack([points, [[length / 2, width / 2]]])  # a corner
+
+    def covered(radius: float) -> np.ndarray:
+        d = np.hypot(points[:, None, 0] - centres, points[:, None, 1])
+        return (d <= radius + 1e-9).any(axis=1)
+
+    assert covered(float(CircleCover(footprint=True).radius(length, width))).all()
+    assert not covered(float(CircleCover().radius(length, width)))[-1]  # L/6 misses the corner
+
+
+def test_footprint_shield_keeps_the_rectangle_on_the_road():
+    """Drifting toward the edge: with footprint circles the corner stays inside the road."""
+    left = np.array([[-100.0, 5.0], [100.0, 5.0]])
+    right = np.array([[-100.0, -5.0], [100.0, -5.0]])
+    world = World(np.array([0.0, -3.6, -0.1, 15.0]), 5.0, 2.0, np.zeros((0, 6)), left, right)
+    shield = SafetyShield(0.5, footprint=True)
+    for _ in range(30):
+        result = shield.correct(world, np.array([0.0, -0.1]))
+        state = bicycle_step(world.ego_state, result.action, world.params)
+        world = dataclasses.replace(world, ego_state=state)
+        c, s = np.cos(state[2]), np.sin(state[2])
+        corners_y = state[1] + np.array([2.5 * s + c, 2.5 * s - c, -2.5 * s + c, -2.5 * s - c])
+        assert corners_y.min() >= -5.0 and corners_y.max() <= 5.0

@@ -1,0 +1,430 @@
+"""A PABAL cluster across three network namespaces, linked only by veth pairs and a bridge.
+
+Namespace A holds a bridge at 10.213.0.1/24 and runs the leader node: the Zenoh router
+(listening on that address only), the parameter owner, the evaluator, a buffer and a learner.
+Namespaces B (10.213.0.2) and C (10.213.0.3) each run one actor. Every process, the leader's
+own included, connects to tcp/10.213.0.1:7447, so all of the run's traffic crosses the veth
+links and stays inside the three namespaces. There is one cluster file; each node runs
+`pabal-launch FILE --node NAME` in its own namespace with its own run directory, as separate
+hosts would. A probe in namespace A reads the heartbeats and the actors' transition messages.
+
+Needs root and iproute2. Prints what the run showed; exits 0 when weights advanced and
+transitions from both actor namespaces reached the buffer, 1 when not, 77 when it cannot run.
+
+    sudo .venv/bin/python bench/netns_demo.py [--updates 300] [--out runs/netns-demo]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+SUBNET = "10.213.0"
+PORT = 7447
+LEADER, ACTOR_NODES = "learner-host", ("actor-host-b", "actor-host-c")
+NODES = (LEADER, *ACTOR_NODES)  # namespace i runs NODES[i]
+RUN_NAME = "netns"
+EXIT_CANNOT_RUN = 77
+PROBE_INTERVAL_S = 0.5
+
+
+class NetnsUnavailable(Exception):
+    """This machine cannot create network namespaces here (no root, no iproute2, no kernel)."""
+
+
+def _ip(*args: str) -> None:
+    result = subprocess.run(["ip", *args], capture_output=True, text=True, check=False)
+    if result.returncode != 0:
+        raise subprocess.CalledProcessError(
+            result.returncode, ["ip", *args], result.stdout, result.stderr
+        )
+
+
+class Namespaces:
+    """Three fresh namespaces: a bridge in the first, a veth pair from it to each other one."""
+
+    def __init__(self, tag: str) -> None:
+        self.names = [f"pabal-{tag}-{x}" for x in "abc"]
+        self.created: list[str] = []
+
+    def address(self, i: int) -> str:
+        return f"{SUBNET}.{i + 1}"
+
+    def create(self) -> None:
+        if os.geteuid() != 0:
+            raise NetnsUnavailable("needs root to create network namespaces (ip netns add)")
+        if shutil.which("ip") is None:
+            raise NetnsUnavailable("needs iproute2: the `ip` command is not installed")
+        try:
+            for name in self.names:
+                _ip("netns", "add", name)
+                self.created.append(name)
+                _ip("-n", name, "link", "set", "lo", "up")
+        except subprocess.CalledProcessError as exc:
+            self.destroy()
+            raise NetnsUnavailable(f"`ip netns add` failed: {exc.stderr.strip()}") from None
+        hub = self.names[0]
+        try:
+            _ip("-n", hub, "link", "add", "br0", "type", "bridge")
+            _ip("-n", hub, "addr", "add", f"{self.address(0)}/24", "dev", "br0")
+            _ip("-n", hub, "link", "set", "br0", "up")
+            for i, name in enumerate(self.names[1:], start=1):
+                port = f"veth{i}"
+                _ip("-n", hub, "link", "add", port, "type", "veth", "peer", "eth0", "netns", name)
+                _ip("-n", hub, "link", "set", port, "master", "br0", "up")
+                _ip("-n", name, "addr", "add", f"{self.address(i)}/24", "dev", "eth0")
+                _ip("-n", name, "link", "set", "eth0", "up")
+        except subprocess.CalledProcessError as exc:
+            self.destroy()
+            raise NetnsUnavailable(f"cannot wire the namespaces: {exc.stderr.strip()}") from None
+
+    def exec_argv(self, i: int, argv: list[str]) -> list[str]:
+        # `ip netns exec` execs the command, so the child's pid is the command's own pid.
+        return ["ip", "netns", "exec", self.names[i], *argv]
+
+    def holding(self, pid: int) -> str | None:
+        """Which of these namespaces process `pid` is in (None: another one, or gone)."""
+        try:
+            inode = os.stat(f"/proc/{pid}/ns/net").st_ino
+        except OSError:
+            return None
+        for name in self.names:
+            with contextlib.suppress(OSError):
+                if os.stat(f"/run/netns/{name}").st_ino == inode:
+                    return name
+        return None
+
+    def destroy(self) -> None:
+        """Kill what still runs inside the namespaces (all started here), then delete them."""
+        for name in self.created:
+            pids = subprocess.run(
+                ["ip", "netns", "pids", name], capture_output=True, text=True, check=False
+            ).stdout.split()
+            for pid in pids:
+                with contextlib.suppress(ProcessLookupError, ValueError):
+                    os.kill(int(pid), signal.SIGKILL)
+        for name in self.created:
+            with contextlib.suppress(subprocess.CalledProcessError):
+                _ip("netns", "del", name)
+        self.created = []
+
+
+def cluster_config(updates: int) -> dict[str, Any]:
+    """Pendulum with tiny networks: 1 buffer and 1 learner on the leader, 1 actor per other node."""
+    endpoint = f"tcp/{SUBNET}.1:{PORT}"
+    return {
+        "mode": "cluster",
+        "run": {
+            "name": RUN_NAME,
+            "progress": False,
+            "checkpoint_interval_updates": 100,
+            "log_interval_updates": 50,
+        },
+        "env": {"id": "Pendulum-v1", "max_episode_steps": 50},
+        "algo": {"hidden_layers": 1, "hidden_units": 32, "batch_size": 32},
+        "buffer": {
+            "capacity": 5000,
+            "min_fill": 200,
+            "warmup_steps": 100,
+            # 32 inserts per update of batch 32, at most 3,200 ahead: actors keep pace with the
+            # learner instead of taking the cores, and the ratio lets both of them resume
+            # after the first burst (a tighter one leaves the run to whichever actor was first).
+            "samples_per_insert": 1,
+            "ratio_tolerance": 3200,
+        },
+        "topology": {"actors": 2, "buffers": 1, "learners": 1},
+        "eval": {"interval_updates": 100, "episodes": 1, "best_of": 1},
+        "budget": {"updates": updates},
+        "cluster": {
+            "nodes": [
+                {"name": LEADER, "roles": ["owner", "evaluator", "buffer:*", "learner:*"]},
+                {"name": ACTOR_NODES[0], "roles": ["actor:0"]},
+                {"name": ACTOR_NODES[1], "roles": ["actor:1"]},
+            ],
+            "listen": [endpoint],
+            "connect": [endpoint],
+            "restart_backoff_s": 0.5,
+            "shutdown_timeout_s": 20,
+        },
+    }
+
+
+@dataclass
+class Report:
+    """What the run showed, from the probe's snapshots and each node's exit."""
+
+    namespaces: list[str] = field(default_factory=list)
+    exit_codes: dict[str, int | None] = field(default_factory=dict)
+    snapshots: list[dict[str, Any]] = field(default_factory=list)
+    # role:index -> the namespace its process ran in, as seen from /proc.
+    placed: dict[str, str | None] = field(default_factory=dict)
+    checkpoint_version: int | None = None
+    seconds: float = 0.0
+
+    def series(self, proc: str, counter: str) -> list[float]:
+        return [
+            s["beats"][proc]["counters"][counter]
+            for s in self.snapshots
+            if counter in s["beats"].get(proc, {}).get("counters", {})
+        ]
+
+    def transitions(self, kind: str = "transitions") -> dict[str, int]:
+        """By sending actor: every transition on the buffer's key ("transitions"), or those
+        routed while the buffer was subscribed ("delivered"); the last snapshot's totals."""
+        return self.snapshots[-1][kind] if self.snapshots else {}
+
+    def final(self, proc: str, counter: str) -> int:
+        """The last value of a counter the probe saw (0 if never)."""
+        values = self.series(proc, counter)
+        return int(values[-1]) if values else 0
+
+    def problems(self, updates: int) -> list[str]:
+        """Everything that contradicts `weights advanced and transitions arrived`."""
+        found = [
+            f"{node} exited with {code}" for node, code in self.exit_codes.items() if code != 0
+        ]
+        expected = {"owner:0": 0, "buffer:0": 0, "learner:0": 0, "actor:0": 1, "actor:1": 2}
+        for proc, i in expected.items():
+            want = self.namespaces[i]
+            if self.placed.get(proc) != want:
+                found.append(f"{proc} ran in {self.placed.get(proc)}, not {want}")
+        for proc, counter in [
+            ("owner:0", "updates"),
+            ("buffer:0", "inserted"),
+            ("actor:0", "weight_version"),
+            ("actor:1", "weight_version"),
+            ("actor:0", "env_steps"),
+            ("actor:1", "env_steps"),
+        ]:
+            values = self.series(proc, counter)
+            if len(values) < 2 or values[-1] <= values[0]:
+                found.append(f"{proc} {counter} did not grow: {values[:1]}..{values[-1:]}")
+        # Each transition is one env step, so a buffer that stored more than either actor
+        # stepped holds transitions from both; it cannot hold more than both stepped.
+        stored = self.final("buffer:0", "inserted")
+        steps = [self.final(f"actor:{i}", "env_steps") for i in (0, 1)]
+        if not max(steps) < stored <= sum(steps):
+            found.append(f"buffer stored {stored:,} transitions; the actors stepped {steps}")
+        delivered = self.transitions("delivered")
+        for actor in ("0", "1"):
+            if delivered.get(actor, 0) <= 0:
+                found.append(f"no transitions from actor {actor} while the buffer listened")
+        if self.checkpoint_version is None or self.checkpoint_version < updates:
+            found.append(f"final checkpoint at version {self.checkpoint_version}, not {updates}")
+        return found
+
+    def summary(self) -> str:
+        def placed(proc: str) -> str:
+            return f"{proc} in {self.placed.get(proc)}"
+
+        sent, delivered = self.transitions(), self.transitions("delivered")
+        lines = [
+            f"{len(self.snapshots)} probe snapshots over {self.seconds:.1f} s",
+            f"{placed('owner:0')}: updates {self.final('owner:0', 'updates'):,}, "
+            f"final checkpoint version {self.checkpoint_version}",
+            f"{placed('learner:0')}: updates {self.final('learner:0', 'updates'):,}, "
+            f"weight version {self.final('learner:0', 'weight_version'):,}",
+            f"{placed('buffer:0')}: inserted {self.final('buffer:0', 'inserted'):,}",
+        ]
+        for i in (0, 1):
+            proc = f"actor:{i}"
+            lines.append(
+                f"{placed(proc)}: env steps {self.final(proc, 'env_steps'):,}, weight version "
+                f"{self.final(proc, 'weight_version'):,}, transitions on the wire "
+                f"{sent.get(str(i), 0):,} ({delivered.get(str(i), 0):,} while the buffer listened)"
+            )
+        lines.append(f"exit codes: {self.exit_codes}")
+        return "\n".join(lines)
+
+
+def _start_node(ns: Namespaces, i: int, config: Path, out: Path) -> subprocess.Popen:
+    """`pabal-launch FILE --node NODES[i]` in namespace i, with that node's own run directory."""
+    node = NODES[i]
+    argv = [sys.executable, "-m", "pabal.cli.launch", str(config), "--node", node]
+    argv += ["--set", f"run.dir={out / node}"]
+    with (out / f"{node}.out").open("w") as log:
+        return subprocess.Popen(
+            ns.exec_argv(i, argv), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+        )
+
+
+def run_demo(out: Path, updates: int = 300, timeout_s: float = 120.0, tag: str = "") -> Report:
+    """Create the namespaces, run the cluster to its budget, probe it, and clean up.
+
+    Raises NetnsUnavailable when namespaces cannot be made here.
+    """
+    ns = Namespaces(tag or uuid.uuid4().hex[:8])
+    out.mkdir(parents=True, exist_ok=True)
+    config = out / "cluster.yaml"
+    config.write_text(yaml.safe_dump(cluster_config(updates), sort_keys=False))
+    report = Report(namespaces=ns.names)
+    launchers: dict[str, subprocess.Popen] = {}
+    probe: subprocess.Popen | None = None
+    ns.create()
+    started = time.monotonic()
+    try:
+        launchers[LEADER] = _start_node(ns, 0, config, out)
+        probe_argv = [
+            sys.executable,
+            str(Path(__file__).resolve()),
+            "probe",
+            "--endpoint",
+            f"tcp/{ns.address(0)}:{PORT}",
+            "--seconds",
+            str(timeout_s),
+        ]
+        probe = subprocess.Popen(
+            ns.exec_argv(0, probe_argv), stdout=subprocess.PIPE, text=True, bufsize=1
+        )
+        assert probe.stdout is not None
+        for line in probe.stdout:
+            snapshot = json.loads(line)
+            report.snapshots.append(snapshot)
+            for proc, beat in snapshot["beats"].items():
+                if report.placed.get(proc) is None and beat["state"] == "running":
+                    report.placed[proc] = ns.holding(beat["pid"])
+            # Leader first, as on real hosts; the actor hosts start once the buffer is up,
+            # because transitions published while no buffer subscribes are lost.
+            if len(launchers) == 1 and _running(snapshot["beats"], "buffer:0"):
+                for i, node in enumerate(ACTOR_NODES, start=1):
+                    launchers[node] = _start_node(ns, i, config, out)
+            if all(p.poll() is not None for p in launchers.values()):
+                break
+            if time.monotonic() - started > timeout_s:
+                break
+        deadline = started + timeout_s
+        report.exit_codes = dict.fromkeys(NODES)
+        for node, proc in launchers.items():
+            try:
+                proc.wait(timeout=max(deadline - time.monotonic(), 1.0))
+            except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGINT)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(timeout=10)
+            report.exit_codes[node] = proc.poll()
+    finally:
+        for proc in [*launchers.values(), *([probe] if probe else [])]:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        if probe is not None and probe.stdout is not None:
+            probe.stdout.close()
+        ns.destroy()
+        report.seconds = time.monotonic() - started
+    report.checkpoint_version = _final_checkpoint(out / LEADER / RUN_NAME / "checkpoints")
+    return report
+
+
+def _running(beats: dict[str, dict[str, Any]], proc: str) -> bool:
+    """Past start-up: a process says `starting` before its role (and its subscriptions) exist."""
+    return beats.get(proc, {}).get("state") == "running"
+
+
+def _final_checkpoint(directory: Path) -> int | None:
+    from pabal.checkpoint import CheckpointError, load_latest
+
+    try:
+        return int(load_latest(directory)["owner"]["version"])
+    except CheckpointError:
+        return None
+
+
+def probe(endpoint: str, seconds: float) -> None:
+    """Print a JSON snapshot of the run every PROBE_INTERVAL_S until every process has stopped.
+
+    Transitions are counted per actor twice: all that crossed the router, and those routed
+    while the buffer listened (from its first `running` heartbeat to the stop); pub/sub loses
+    what is sent while no buffer subscribes.
+    """
+    from pabal.transport import keys
+    from pabal.transport.base import Channel
+    from pabal.transport.zenoh_transport import ZenohTransport, session_config
+
+    transport = ZenohTransport(
+        session_config("client", connect=[endpoint]), run=RUN_NAME, sender="netns-probe"
+    )
+    beats_sub = transport.subscribe_key(keys.all_heartbeats(RUN_NAME), Channel.HEARTBEAT)
+    chunks_sub = transport.subscribe_key(
+        f"{keys.key(RUN_NAME, Channel.TRANSITIONS)}/*", Channel.TRANSITIONS
+    )
+    control_sub = transport.subscribe(Channel.CONTROL)
+    beats: dict[str, dict[str, Any]] = {}
+    sent: Counter[str] = Counter()
+    delivered: Counter[str] = Counter()
+    stopped = listening = False
+    started = time.monotonic()
+    next_print = started
+    try:
+        while time.monotonic() - started < seconds:
+            # Stop first and beats last, so that a chunk counts as delivered only when it
+            # arrived after the buffer was running and before the stop (never the reverse).
+            stopped = stopped or any(c.command == "stop" for c in control_sub.drain())
+            listening = (listening or _running(beats, "buffer:0")) and not stopped
+            for chunk in chunks_sub.drain():
+                sent[str(chunk.actor)] += len(chunk)
+                if listening:
+                    delivered[str(chunk.actor)] += len(chunk)
+            for hb in beats_sub.drain():
+                beats[f"{hb.role}:{hb.index}"] = {
+                    "pid": hb.pid,
+                    "state": hb.state,
+                    "counters": hb.counters,
+                }
+            if time.monotonic() >= next_print:
+                next_print += PROBE_INTERVAL_S
+                snapshot = {
+                    "t": round(time.monotonic() - started, 2),
+                    "beats": beats,
+                    "transitions": dict(sent),
+                    "delivered": dict(delivered),
+                }
+                print(json.dumps(snapshot), flush=True)
+                if "owner:0" in beats and all(b["state"] == "stopped" for b in beats.values()):
+                    return
+            time.sleep(0.05)
+    finally:
+        transport.close()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command")
+    p = sub.add_parser("probe", help="(inside namespace A) print snapshots of the run")
+    p.add_argument("--endpoint", required=True)
+    p.add_argument("--seconds", type=float, default=80.0)
+    parser.add_argument("--updates", type=int, default=300)
+    parser.add_argument("--out", type=Path, default=Path("runs/netns-demo"))
+    args = parser.parse_args()
+    if args.command == "probe":
+        probe(args.endpoint, args.seconds)
+        return 0
+    shutil.rmtree(args.out, ignore_errors=True)
+    try:
+        report = run_demo(args.out.resolve(), args.updates)
+    except NetnsUnavailable as exc:
+        print(f"netns demo cannot run here: {exc}", file=sys.stderr)
+        return EXIT_CANNOT_RUN
+    print(report.summary())
+    problems = report.problems(args.updates)
+    for problem in problems:
+        print(f"problem: {problem}")
+    print(f"logs: {args.out}/<node>/{RUN_NAME}/logs")
+    return 1 if problems else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
