@@ -19,6 +19,7 @@ from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
 from pabal.config import TrainConfig
 from pabal.messages import EpisodeMessage, EvalMessage
 from pabal.progress import TrainingProgress
+from pabal.roles.evaluator import eval_metrics
 from pabal.rundir import RunDir
 from pabal.transport.base import Channel
 from pabal.transport.inproc import InProcTransport
@@ -145,11 +146,7 @@ class SingleProcessTrainer:
     def _evaluate(self) -> None:
         result = self.evaluator.evaluate(self.actor.env_steps)
         self.evaluations.append(result)
-        values = {
-            "eval/score": result.score,
-            "eval/return_mean": sum(result.returns) / len(result.returns),
-        }
-        self.run_dir.write_metrics(self.actor.env_steps, self.owner.version, values)
+        self.run_dir.write_metrics(self.actor.env_steps, self.owner.version, eval_metrics(result))
         self.run_dir.log(
             f"eval at updates={result.version}: best {self.cfg.eval.best_of} of "
             f"{len(result.returns)} = {result.score:.2f}"

@@ -3,9 +3,9 @@
 TARGET is a cluster config (live view over Zenoh) or a run directory such as runs/<name>
 (summary and training-curve plots). `--connect ENDPOINT --run RUN_ID` watches without a config.
 
-Exit codes: 0 every process alive (or summary written); 1 some process late, dead, stopped or
-missing; 2 bad command line, config or path; 3 no process of the run seen at all (nothing
-listening at the endpoint, or a wrong run id).
+Exit codes: 0 every process alive (or summary written); 1 some process not alive (late, dead,
+starting, stopping, stopped or missing); 2 bad command line, config or path; 3 no process of
+the run seen at all (nothing listening at the endpoint, or a wrong run id).
 """
 
 from __future__ import annotations
@@ -17,10 +17,15 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rich.console import Console
 
 from pabal.config import ConfigError, TrainConfig, load_config
+
+if TYPE_CHECKING:  # the live side imports Zenoh; a summary or a usage error does not need it
+    from pabal.monitor.live import ZenohSource
+    from pabal.monitor.state import Limits, Tracker
 
 EXIT_OK, EXIT_UNHEALTHY, EXIT_USAGE, EXIT_NO_CLUSTER = 0, 1, 2, 3
 STATUS_CODES = {"ok": EXIT_OK, "unhealthy": EXIT_UNHEALTHY, "no-cluster": EXIT_NO_CLUSTER}
@@ -35,9 +40,10 @@ class UsageError(Exception):
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="pabal-monitor",
-        description=__doc__.splitlines()[0],
-        epilog="Exit codes: 0 healthy (or summary written), 1 a process late/dead/stopped/"
-        "missing, 2 bad input, 3 no process of the run seen.",
+        description="Watch a running PABAL cluster, or summarize a finished run directory.",
+        epilog="Exit codes: 0 every process alive (or summary written); 1 a process not alive "
+        "(late, dead, starting, stopping, stopped or missing); 2 bad input; 3 no process of "
+        "the run seen. See docs/monitor.md.",
     )
     parser.add_argument(
         "target",
@@ -63,7 +69,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="override a config value as pabal-launch does, e.g. --set run.name=NAME",
     )
     parser.add_argument("--once", action="store_true", help="print one snapshot and exit")
-    parser.add_argument("--json", action="store_true", help="JSON instead of a table")
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="JSON instead of a table (watching without --once: one object per line)",
+    )
     parser.add_argument(
         "--wait",
         type=float,
@@ -194,7 +204,13 @@ def _live(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _once(args, source, tracker, console: Console, limits) -> int:
+def _once(
+    args: argparse.Namespace,
+    source: ZenohSource,
+    tracker: Tracker,
+    console: Console,
+    limits: Limits,
+) -> int:
     from pabal.monitor.live import listen
     from pabal.monitor.view import ascii_only, render
 

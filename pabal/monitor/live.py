@@ -140,9 +140,12 @@ def listen(source: ZenohSource, tracker: Tracker, seconds: float) -> Snapshot:
         time.sleep(min(POLL_S, max(seconds - (now - start), 0.01)))
 
 
-def frames(source: ZenohSource, tracker: Tracker, interval_s: float) -> Iterator[Snapshot]:
-    """Snapshots every `interval_s`, draining the queues in between; runs until interrupted."""
-    next_frame = time.monotonic()
+def frames(
+    source: ZenohSource, tracker: Tracker, interval_s: float, first_after_s: float = 0.0
+) -> Iterator[Snapshot]:
+    """Snapshots every `interval_s` (the first after `first_after_s`), draining the queues in
+    between; runs until interrupted."""
+    next_frame = time.monotonic() + first_after_s
     while True:
         now = time.monotonic()
         source.poll(tracker, now)
@@ -193,7 +196,9 @@ def watch_plain(
 ) -> None:
     """Not a terminal (a pipe, a log file): print a full frame every `interval_s`."""
     events = EventLog()
-    for snap in frames(source, tracker, interval_s):
+    # No "waiting" frame on a log: the first one comes once processes had time to report.
+    first = min(interval_s, tracker.thresholds.first_beat_s)
+    for snap in frames(source, tracker, interval_s, first):
         new = events.update(snap)
         console.print(render(snap, console.width, limits, new, ascii_only(console)))
         console.print()
@@ -203,5 +208,6 @@ def watch_json(
     source: ZenohSource, tracker: Tracker, interval_s: float, emit: Callable[[str], None]
 ) -> None:
     """One JSON object per line every `interval_s` (JSON Lines), for scripts that follow."""
-    for snap in frames(source, tracker, interval_s):
+    first = min(interval_s, tracker.thresholds.first_beat_s)
+    for snap in frames(source, tracker, interval_s, first):
         emit(json.dumps(snap.to_dict()))

@@ -11,10 +11,11 @@ import math
 from collections import Counter, deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from pabal.config import ROLES, TrainConfig, placement
 from pabal.messages import EpisodeMessage, EvalMessage, Heartbeat
+from pabal.roles.evaluator import outcome_rates
 from pabal.runtime.telemetry import HEARTBEAT_INTERVAL_S
 from pabal.transport.inproc import KEEP_LAST
 
@@ -41,10 +42,11 @@ RATED = (
     "stale_dropped",
     "evaluations",
 )
+# Counters that start from zero in a restarted process but should add up over its lives.
+LIFETIME = ("env_steps", "episodes")
 VERSIONED = ("actor", "learner", "evaluator")  # roles that follow the owner's weights
 # Superseded messages on keep-last channels (weights) show up as sequence gaps: not losses.
 SUPERSEDED = frozenset(channel.value for channel in KEEP_LAST)
-NAMED_OUTCOMES = ("success", "collision", "timeout")
 LIVE_STATES = ("alive", "late")
 
 Key = tuple[str, int]
@@ -116,6 +118,7 @@ class ProcessView:
     lag: int | None = None  # versions behind the owner
     buffer_fill: float | None = None  # fraction of capacity
     env_steps: float | None = None  # over every life of this actor
+    episodes: float | None = None  # likewise
     queue: int = 0
     dropped: int = 0
     rejected: int = 0
@@ -255,16 +258,6 @@ def version_lag(
     return max(0, round(expected - version))
 
 
-def outcome_rates(outcomes: Iterable[str]) -> dict[str, float]:
-    """Fraction of each episode outcome; empty when the env reports none (Pendulum)."""
-    named = [o for o in outcomes if o]
-    if not named:
-        return {}
-    counts = Counter(named)
-    order = [*NAMED_OUTCOMES, *sorted(set(counts) - set(NAMED_OUTCOMES))]
-    return {o: counts[o] / len(named) for o in order}
-
-
 def outcome_metrics(outcomes: Iterable[str]) -> dict[str, float]:
     """`eval/<outcome>_rate` values for metrics.csv, in the names `pabal-monitor runs/` plots."""
     return {f"eval/{o}_rate": r for o, r in outcome_rates(outcomes).items()}
@@ -349,10 +342,10 @@ def changes(prev: Snapshot | None, cur: Snapshot) -> list[str]:
 # ------------------------------------------------------------------------ accumulation
 @dataclass
 class _Record:
-    """One process's recent heartbeats, and env steps of its earlier lives."""
+    """One process's recent heartbeats, and the counts of its earlier lives."""
 
     beats: deque[tuple[float, Heartbeat]] = field(default_factory=deque)
-    carried: float = 0.0
+    carried: Counter[str] = field(default_factory=Counter)
 
     @property
     def last(self) -> Heartbeat:
@@ -360,17 +353,21 @@ class _Record:
 
     def add(self, hb: Heartbeat, at: float) -> None:
         if self.beats and _restarted(self.last, hb):
-            self.carried += self.last.counters.get("env_steps", 0.0)
+            for name in LIFETIME:
+                self.carried[name] += self.last.counters.get(name, 0.0)
             self.beats.clear()
         self.beats.append((at, hb))
         while len(self.beats) > 2 and self.beats[0][0] < at - RATE_WINDOW_S:
             self.beats.popleft()
 
     def rates(self) -> dict[str, float]:
-        first, last = self.beats[0][1], self.beats[-1][1]
+        """Per counter, from the oldest beat in the window that has it (a `starting` beat
+        carries no counters)."""
+        last = self.beats[-1][1]
         out = {}
         for name in RATED:
-            value = counter_rate(first, last, name)
+            first = next((hb for _, hb in self.beats if name in hb.counters), None)
+            value = None if first is None else counter_rate(first, last, name)
             if value is not None:
                 out[name] = value
         return out
@@ -378,6 +375,14 @@ class _Record:
 
 def _restarted(old: Heartbeat, new: Heartbeat) -> bool:
     return new.pid != old.pid or new.uptime_s < old.uptime_s or new.restarts > old.restarts
+
+
+class OwnerClock(NamedTuple):
+    """The owner's version, when it was heard, and how fast it grows (for lags)."""
+
+    version: int
+    at: float
+    rate: float | None
 
 
 def expected_processes(cfg: TrainConfig) -> dict[Key, str]:
@@ -394,7 +399,7 @@ class Tracker:
         started: float,
         expected: Mapping[Key, str] | None = None,
         thresholds: Thresholds = Thresholds(),
-        limits: Limits = Limits(),
+        limits: Limits = NO_LIMITS,
     ) -> None:
         self.run = run
         self.started = started
@@ -436,16 +441,17 @@ class Tracker:
             link=link,
         )
 
-    def _owner(self, now: float) -> tuple[int, float, float | None] | None:
+    def _owner(self, now: float) -> OwnerClock | None:
         rec = self._records.get(("owner", 0))
         if rec is None or "weight_version" not in rec.last.counters:
             return None
         at, hb = rec.beats[-1]
-        if classify(now - at, hb.state, 0.0, self.thresholds) not in LIVE_STATES:
-            return int(hb.counters["weight_version"]), at, None
-        return int(hb.counters["weight_version"]), at, rec.rates().get("updates")
+        version = int(hb.counters["weight_version"])
+        reporting = classify(now - at, hb.state, self.thresholds.late_s, self.thresholds)
+        rate = rec.rates().get("updates") if reporting in LIVE_STATES else None
+        return OwnerClock(version, at, rate)
 
-    def _view(self, key: Key, now: float, watched: float, owner: tuple | None) -> ProcessView:
+    def _view(self, key: Key, now: float, watched: float, owner: OwnerClock | None) -> ProcessView:
         role, index = key
         node = self.expected.get(key)
         rec = self._records.get(key)
@@ -459,8 +465,8 @@ class Tracker:
         lag = None
         live = state in LIVE_STATES
         if live and role in VERSIONED and owner is not None and version is not None:
-            lag = version_lag(owner[0], owner[1], owner[2], version, at)
-        rates = rec.rates() if live else {}
+            lag = version_lag(owner.version, owner.at, owner.rate, version, at)
+        rates = rec.rates() if state == "alive" else {}  # a late process's rate is stale
         dropped, rejected = transport_losses(c)
         capacity = c.get("buffer_capacity", 0.0)
         return ProcessView(
@@ -478,7 +484,8 @@ class Tracker:
             weight_version=version,
             lag=lag,
             buffer_fill=c["buffer_fill"] / capacity if capacity > 0 else None,
-            env_steps=rec.carried + c["env_steps"] if "env_steps" in c else None,
+            env_steps=rec.carried["env_steps"] + c["env_steps"] if "env_steps" in c else None,
+            episodes=rec.carried["episodes"] + c["episodes"] if "episodes" in c else None,
             queue=queue_depth(c),
             dropped=dropped,
             rejected=rejected,
@@ -559,7 +566,7 @@ def totals(views: Sequence[ProcessView]) -> Totals:
         states=dict(Counter(v.state for v in views)),
         env_steps=int(sum(v.env_steps or 0.0 for v in actors)),
         env_steps_rate=_sum_rate(actors, "env_steps"),
-        episodes=int(sum(v.counters.get("episodes", 0.0) for v in actors)),
+        episodes=int(sum(v.episodes or 0.0 for v in actors)),
         updates=None
         if owner is None or owner.pid is None
         else int(owner.counters.get("updates", 0)),

@@ -10,7 +10,7 @@ import csv
 import json
 import re
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -223,7 +223,8 @@ def restart_counts(lines: Sequence[LogLine]) -> tuple[dict[str, int], dict[str, 
     return dict(restarts), dict(exits)
 
 
-def last_values(rows: Sequence[Row], wanted: Any) -> dict[str, float]:
+def last_values(rows: Sequence[Row], wanted: Callable[[str], bool]) -> dict[str, float]:
+    """The newest value of every metric whose name `wanted` accepts."""
     out: dict[str, float] = {}
     for r in rows:
         if wanted(r.name):
@@ -236,6 +237,15 @@ def _is_loss(name: str) -> bool:
     if kind == "gaps":
         return channel not in SUPERSEDED
     return kind in ("dropped", "rejected", "send_failed") or name == "owner/stale_dropped"
+
+
+def _is_outcome_rate(name: str) -> bool:
+    """`eval/success_rate` and the like (see `pabal.monitor.state.outcome_metrics`)."""
+    return name.startswith("eval/") and name.endswith("_rate")
+
+
+def _outcome(name: str) -> str:
+    return name.removeprefix("eval/").removesuffix("_rate")
 
 
 def summarize(run_dir: Path) -> RunSummary:
@@ -251,12 +261,7 @@ def summarize(run_dir: Path) -> RunSummary:
     wall = sum((s[-1].when - s[0].when).total_seconds() for s in sessions) if sessions else None
     if wall is None and rows:
         wall = rows[-1].time
-    final_rates = {
-        n.split("/", 1)[1].removesuffix("_rate"): v
-        for n, v in last_values(
-            rows, lambda n: n.startswith("eval/") and n.endswith("_rate")
-        ).items()
-    }
+    final_rates = {_outcome(n): v for n, v in last_values(rows, _is_outcome_rate).items()}
     return RunSummary(
         name=run_dir.name if cfg is None else cfg.run.name,
         path=str(run_dir),
@@ -305,7 +310,7 @@ def _budget(s: RunSummary) -> str:
         parts.append(f"updates {s.budget_updates:,}")
     if s.budget_env_steps is not None:
         parts.append(f"env steps {s.budget_env_steps:,}")
-    return " · ".join(parts) or "-"
+    return ", ".join(parts) or "-"
 
 
 def _done(s: RunSummary) -> str:
@@ -313,8 +318,8 @@ def _done(s: RunSummary) -> str:
         return f" ({100 * value / budget:.0f}%)" if budget else ""
 
     return (
-        f"updates {s.updates:,}{share(s.updates, s.budget_updates)} · env steps "
-        f"{s.env_steps:,}{share(s.env_steps, s.budget_env_steps)} · {s.episodes:,} episodes"
+        f"updates {s.updates:,}{share(s.updates, s.budget_updates)}, env steps "
+        f"{s.env_steps:,}{share(s.env_steps, s.budget_env_steps)}, {s.episodes:,} episodes"
     )
 
 
@@ -350,7 +355,7 @@ def render_summary(s: RunSummary) -> Table:
     grid.add_column(style="bold", no_wrap=True)
     grid.add_column(overflow="fold")
     kind = ", ".join(x for x in (s.mode, s.env) if x)
-    topo = " · ".join(f"{role} {n}" for role, n in s.topology.items())
+    topo = ", ".join(f"{role} {n}" for role, n in s.topology.items())
     status_style = "green" if s.status == "finished" else "yellow"
     rows: list[tuple[str, str | Text]] = [
         ("run", f"{s.name} ({kind})" if kind else s.name),
@@ -360,8 +365,8 @@ def render_summary(s: RunSummary) -> Table:
         ("reached", _done(s)),
         (
             "wall time",
-            f"{duration(s.wall_time_s)} in {s.sessions} session(s) · "
-            f"{si(s.env_steps_per_s)} env steps/s · {si(s.updates_per_s)} updates/s",
+            f"{duration(s.wall_time_s)} in {s.sessions} session(s), "
+            f"{si(s.env_steps_per_s)} env steps/s, {si(s.updates_per_s)} updates/s",
         ),
         ("final eval", _eval(s)),
         (
@@ -453,15 +458,13 @@ def _plot_eval(plt: Any, rows: Sequence[Row]) -> Any:
 
 
 def _plot_outcomes(plt: Any, rows: Sequence[Row]) -> Any:
-    names = sorted(
-        {r.name for r in rows if r.name.startswith("eval/") and r.name.endswith("_rate")}
-    )
+    names = sorted({r.name for r in rows if _is_outcome_rate(r.name)})
     if not names:
         return None
     fig, ax = plt.subplots(figsize=(7, 4))
     for name in names:
         points = _by_name(rows, name)
-        label = name.split("/", 1)[1].removesuffix("_rate")
+        label = _outcome(name)
         ax.plot(
             [r.env_steps for r in points],
             [100 * r.value for r in points],

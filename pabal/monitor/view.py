@@ -13,12 +13,13 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 from rich import box
-from rich.console import Console, Group, JustifyMethod, RenderableType
+from rich.console import Console, Group, JustifyMethod, OverflowMethod, RenderableType
 from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
 from pabal.monitor.state import (
+    EPISODE_WINDOW,
     NO_LIMITS,
     PRIMARY,
     EvalView,
@@ -48,6 +49,11 @@ RATE_LEGEND = "RATE: env steps/s (actor), updates/s (learner, owner), inserts/s 
 def ascii_only(console: Console) -> bool:
     """Whether bars must be ASCII (a terminal or file that cannot take UTF-8)."""
     return not console.encoding.lower().startswith("utf")
+
+
+def _cut(ascii_only: bool) -> OverflowMethod:
+    """Rich's ellipsis is not ASCII; a console that cannot take it gets a plain cut."""
+    return "crop" if ascii_only else "ellipsis"
 
 
 def si(value: float | None, digits: int = 3) -> str:
@@ -182,7 +188,7 @@ def columns(width: int, n_hosts: int) -> list[Column]:
     return [PROCESS, *placed, PID, STATE, RESTARTS, RATE, FILL, VERSION, LAG, QUEUE, DROPS]
 
 
-def process_table(snap: Snapshot, width: int, limits: Limits) -> Table:
+def process_table(snap: Snapshot, width: int, limits: Limits, ascii_only: bool = False) -> Table:
     """One row per process, including expected ones that never reported."""
     table = Table(
         box=box.SIMPLE_HEAD,
@@ -198,7 +204,7 @@ def process_table(snap: Snapshot, width: int, limits: Limits) -> Table:
             col.header,
             justify=col.justify,
             no_wrap=col is not NOTES,
-            overflow="ellipsis" if host else "fold",
+            overflow=_cut(ascii_only) if host else "fold",
             max_width=(24 if width >= WIDE else 12) if host else None,
         )
     for p in snap.processes:
@@ -217,12 +223,16 @@ def pack(parts: Iterable[str], width: int, gap: str = "   ") -> list[str]:
     return lines
 
 
+def _per_s(rate: float | None) -> str:
+    return "" if rate is None else f" ({si(rate)}/s)"
+
+
 def totals_lines(snap: Snapshot, width: int, limits: Limits) -> list[str]:
     t = snap.totals
     parts = [
-        f"env steps {t.env_steps:,} ({si(t.env_steps_rate)}/s)",
-        f"updates {_count(t.updates)} ({si(t.updates_rate)}/s)",
-        f"gradients {si(t.gradients_rate)}/s",
+        f"env steps {t.env_steps:,}{_per_s(t.env_steps_rate)}",
+        f"updates {_count(t.updates)}{_per_s(t.updates_rate)}",
+        f"gradients {si(t.gradients_rate)}/s" if t.gradients_rate is not None else "",
         f"episodes {t.episodes:,}",
     ]
     if t.buffer_capacity:
@@ -234,9 +244,9 @@ def totals_lines(snap: Snapshot, width: int, limits: Limits) -> list[str]:
         parts.append(f"samples/insert {si(t.replay_ratio)}{goal}")
     parts += [
         f"restarts {t.restarts}",
-        f"dropped {t.dropped:,} · rejected {t.rejected:,} · stale gradients {t.stale:,}",
+        f"dropped {t.dropped:,}, rejected {t.rejected:,}, stale gradients {t.stale:,}",
     ]
-    return pack(parts, width)
+    return pack([p for p in parts if p], width)
 
 
 def eval_lines(ev: EvalView | None, snap: Snapshot, width: int, ascii_only: bool) -> list[str]:
@@ -258,20 +268,22 @@ def eval_lines(ev: EvalView | None, snap: Snapshot, width: int, ascii_only: bool
             lines.append(f"trend {sparkline(ev.scores, max(width - 6, 1), ascii_only)}")
     ep = snap.episodes
     if ep is not None:
-        parts = [f"training return {ep.return_mean:.2f} (last {min(ep.count, 20)} episodes)"]
+        parts = [
+            f"training return {ep.return_mean:.2f} (last {min(ep.count, EPISODE_WINDOW)} episodes)"
+        ]
         parts += [f"{name} {_pct(rate)}" for name, rate in ep.outcomes.items()]
         lines += pack(parts, width, gap="  ")
     return lines
 
 
-def header(snap: Snapshot, width: int) -> list[Text]:
+def header(snap: Snapshot, width: int, ascii_only: bool = False) -> list[Text]:
     """Who is watched where, then how many processes are alive."""
     where = ", ".join(snap.link.endpoints) or "-"
     only = hosts(snap)
     on = f"  host {only[0]}" if len(only) == 1 and width < WIDE else ""
     title = Text("pabal-monitor", style="bold")
     title.append(f"  run {snap.run}  {where}{on}  {time.strftime('%H:%M:%S')}")
-    title.truncate(width, overflow="ellipsis")
+    title.truncate(width, overflow=_cut(ascii_only))
     counts = snap.totals.states
     style = "green" if snap.healthy else "bold red" if snap.seen else "yellow"
     status = Text(f"{counts.get('alive', 0)}/{snap.totals.processes} alive", style=style)
@@ -279,7 +291,7 @@ def header(snap: Snapshot, width: int) -> list[Text]:
     if others:
         status.append(", " + ", ".join(others), style=style)
     status.append(f"   watching {duration(snap.watched_s)}", style="dim")
-    status.truncate(width, overflow="ellipsis")
+    status.truncate(width, overflow=_cut(ascii_only))
     return [title, status]
 
 
@@ -292,11 +304,13 @@ def render(
 ) -> RenderableType:
     """The whole frame: a message instead of an empty table when nothing reports."""
     message = no_cluster_message(snap)
-    parts: list[RenderableType] = [*header(snap, width)]
+    parts: list[RenderableType] = [*header(snap, width, ascii_only)]
     if message is not None:
         parts.append(Panel(Text(message), title="no cluster", border_style="yellow", width=width))
         return Group(*parts)
-    if snap.link.connected is False:
+    if all(p.state == "stopped" for p in snap.processes):
+        parts.append(Text("the run has stopped: every process said so", style="cyan"))
+    elif snap.link.connected is False:
         parts.append(Text("lost the connection to the router; reconnecting", style="bold red"))
     elif snap.last_heard_s is not None and snap.last_heard_s > snap.thresholds.dead_s:
         parts.append(
@@ -306,7 +320,7 @@ def render(
                 style="bold red",
             )
         )
-    parts.append(process_table(snap, width, limits))
+    parts.append(process_table(snap, width, limits, ascii_only))
     if width < WIDE:
         parts.append(Text(RATE_LEGEND[:width], style="dim"))
     parts += [Text(line) for line in totals_lines(snap, width, limits)]

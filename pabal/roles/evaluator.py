@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections import Counter
+from collections.abc import Iterable
+
 import gymnasium as gym
 import numpy as np
 import torch
@@ -10,6 +13,29 @@ from pabal.algo.networks import TanhGaussianPolicy
 from pabal.messages import EvalMessage, WeightsMessage
 from pabal.roles.actor import load_policy
 from pabal.transport.base import Channel, Transport
+
+# Outcomes the merge env reports, in display order; others follow alphabetically.
+NAMED_OUTCOMES = ("success", "collision", "timeout")
+
+
+def outcome_rates(outcomes: Iterable[str]) -> dict[str, float]:
+    """Fraction of each episode outcome; empty when the env reports none (Pendulum)."""
+    named = [o for o in outcomes if o]
+    if not named:
+        return {}
+    counts = Counter(named)
+    order = [*NAMED_OUTCOMES, *sorted(set(counts) - set(NAMED_OUTCOMES))]
+    return {o: counts[o] / len(named) for o in order}
+
+
+def eval_metrics(result: EvalMessage) -> dict[str, float]:
+    """metrics.csv values of one evaluation: score, mean return and `eval/<outcome>_rate`."""
+    values = {
+        "eval/score": result.score,
+        "eval/return_mean": sum(result.returns) / max(len(result.returns), 1),
+    }
+    values.update({f"eval/{o}_rate": r for o, r in outcome_rates(result.outcomes).items()})
+    return values
 
 
 def best_k_mean(returns: list[float], k: int) -> float:

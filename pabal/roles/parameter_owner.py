@@ -57,7 +57,7 @@ class ParameterOwnerRole:
             self.stale_dropped += 1
             return False
         self.optimizer.apply(_to_gradients(msg, self.model.log_alpha.device))
-        self.last_stats = msg.stats
+        self.last_stats = {**self.last_stats, **msg.stats}  # policy stats come every delay
         if self.version % self.publish_interval == 0:
             self.publish()
         return True

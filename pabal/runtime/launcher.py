@@ -18,6 +18,7 @@ import zenoh
 from pabal.config import ConfigError, TrainConfig, placement
 from pabal.messages import Control, EpisodeMessage, EvalMessage, Heartbeat
 from pabal.progress import TrainingProgress
+from pabal.roles.evaluator import eval_metrics
 from pabal.rundir import RunDir
 from pabal.runtime.supervisor import CannotRun, Supervisor, python_module
 from pabal.runtime.worker import client_transport
@@ -110,10 +111,7 @@ class Recorder:
         results: list[EvalMessage] = self.evals.drain()
         for ev in results:
             self.last_eval = ev.score
-            mean = sum(ev.returns) / max(len(ev.returns), 1)
-            self.run_dir.write_metrics(
-                self.env_steps, ev.version, {"eval/score": ev.score, "eval/return_mean": mean}
-            )
+            self.run_dir.write_metrics(self.env_steps, ev.version, eval_metrics(ev))
             self.run_dir.log(f"eval at updates={ev.version}: {ev.score:.2f}")
 
     def _count_actor(self, index: int, steps: float) -> None:

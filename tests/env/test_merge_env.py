@@ -6,9 +6,10 @@ import sys
 
 import gymnasium as gym
 import numpy as np
-import pabal.env
 import pytest
 from gymnasium.utils.env_checker import check_env
+
+import pabal.env
 from pabal.env import ENV_ID, OnRampMergeEnv, SumoError
 from pabal.env.network import RoadGeometry
 

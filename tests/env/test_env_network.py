@@ -6,6 +6,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
 import pytest
+
 from pabal.env.network import RoadGeometry, build_network, geometry_key
 
 pytestmark = pytest.mark.sumo

@@ -3,6 +3,7 @@
 import math
 
 import pytest
+
 from pabal.env.reward import (
     Outcome,
     RewardWeights,

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+
 from pabal.env.geometry import colliding, lane_of, on_road, road_position
 from pabal.env.network import RoadGeometry
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from pabal.env.geometry import lane_of, road_position
 from pabal.env.network import RoadGeometry
 from pabal.env.observation import (

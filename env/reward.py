@@ -1,0 +1,127 @@
+"""The paper's reward (Section "Reward function", Table 1) as pure functions of plain numbers.
+
+r_g = +1000 on success, -200 on failure (collision, leaving the road, the end of the
+acceleration lane, or the 30 s timeout), otherwise
+    r = r_safe + r_task + r_efficiency + r_comfort
+    r_safe       = k_s (d_safe - d_v)                                    eq. (r_safe)
+    r_task       = k_t1 d_m^2 + k_t2 phi_e^2 + k_t3 d_c^2                 eq. (r_task)
+    r_efficiency = k_e (v_e - v_exp)                                     eq. (r_efficiency)
+    r_comfort    = k_c1 dphi_e^2 + k_c2 delta^2 + k_c3 a_x^2              eq. (r_comfort)
+
+k_e: the text calls it negative, Table 1 gives +0.5. With the linear form printed, a negative
+k_e would pay the ego for driving slowly, down to standing still, which contradicts "to enhance
+efficiency"; so the table's +0.5 is used (faster than v_exp earns, slower costs).
+
+d_v is capped at `d_v_cap`: the formula pays in proportion to the distance of the nearest
+vehicle, and without a cap an empty road would pay without bound. d_safe is the sum of the
+radii of the two vehicles' covering circles (each vehicle covered by two circles of radius
+sqrt((l/4)^2 + (w/2)^2), centred at +-l/4 on its axis).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import Enum
+from typing import NamedTuple
+
+
+class Outcome(Enum):
+    RUNNING = "running"
+    SUCCESS = "success"
+    COLLISION = "collision"
+    OFF_ROAD = "off_road"
+    ACCEL_LANE_END = "accel_lane_end"
+    TIMEOUT = "timeout"
+
+    @property
+    def failed(self) -> bool:
+        return self not in (Outcome.RUNNING, Outcome.SUCCESS)
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Table 1 of the paper, the terminal rewards and the d_v cap (m)."""
+
+    k_s: float = -3.0
+    k_t1: float = -1.0
+    k_t2: float = -20.0
+    k_t3: float = -20.0
+    k_e: float = 0.5
+    v_exp: float = 15.0
+    k_c1: float = -15.0
+    k_c2: float = -15.0
+    k_c3: float = -15.0
+    success: float = 1000.0
+    failure: float = -200.0
+    d_v_cap: float = 10.0
+
+
+class RewardTerms(NamedTuple):
+    """Per-term rewards of one step; step terms are 0 on a terminal step (the paper gives only
+    the terminal reward there). A NamedTuple: built every step, cheaper than a dataclass."""
+
+    safe: float
+    task: float
+    efficiency: float
+    comfort: float
+    terminal: float
+
+    @property
+    def total(self) -> float:
+        return self.safe + self.task + self.efficiency + self.comfort + self.terminal
+
+    def as_dict(self) -> dict[str, float]:
+        return {
+            "safe": self.safe,
+            "task": self.task,
+            "efficiency": self.efficiency,
+            "comfort": self.comfort,
+            "terminal": self.terminal,
+        }
+
+
+def circle_radius(length: float, width: float) -> float:
+    """Radius of each of the two circles covering a length x width rectangle."""
+    return math.hypot(0.25 * length, 0.5 * width)
+
+
+def nearest_clearance(
+    offsets: Sequence[tuple[float, float, float, float]], ego_length: float, ego_width: float
+) -> tuple[float, float]:
+    """(d_v, d_safe) over the observed vehicles, given as rows (dx, dy, length, width): the
+    centre distance of the nearest one and the sum of its and the ego's circle radii.
+    With no vehicle: (inf, twice the ego's radius)."""
+    r_ego = circle_radius(ego_length, ego_width)
+    if not offsets:
+        return math.inf, 2.0 * r_ego
+    dist, length, width = min((math.hypot(dx, dy), ln, w) for dx, dy, ln, w in offsets)
+    return dist, r_ego + circle_radius(length, width)
+
+
+def step_reward(
+    w: RewardWeights,
+    *,
+    outcome: Outcome,
+    d_v: float,
+    d_safe: float,
+    d_m: float,
+    heading: float,
+    d_c: float,
+    speed: float,
+    yaw_rate: float,
+    steer: float,
+    accel: float,
+    safety: bool = True,
+) -> RewardTerms:
+    """Reward of one step; `safety=False` drops r_safe (the paper's ablation)."""
+    if outcome is Outcome.SUCCESS:
+        return RewardTerms(0.0, 0.0, 0.0, 0.0, w.success)
+    if outcome.failed:
+        return RewardTerms(0.0, 0.0, 0.0, 0.0, w.failure)
+    safe = w.k_s * (d_safe - min(d_v, w.d_v_cap)) if safety else 0.0
+    task = w.k_t1 * d_m**2 + w.k_t2 * heading**2 + w.k_t3 * d_c**2
+    efficiency = w.k_e * (speed - w.v_exp)
+    comfort = w.k_c1 * yaw_rate**2 + w.k_c2 * steer**2 + w.k_c3 * accel**2
+    return RewardTerms(safe, task, efficiency, comfort, 0.0)
