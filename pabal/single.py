@@ -50,13 +50,13 @@ class SingleProcessTrainer:
         torch.set_num_threads(cfg.run.threads)
         device = builder.resolve_device(cfg.run.device)
         self.transport = InProcTransport()
-        self.env = builder.make_env(cfg.env)
+        env = builder.make_env(cfg.env)  # the actor's; it rebuilds it after a failure
         self.eval_env = builder.make_env(cfg.env, for_eval=True)
-        self.model = builder.build_model(cfg, self.env, device)
+        self.model = builder.build_model(cfg, env, device)
         self.owner = builder.build_owner(cfg, self.model, self.transport)
         self.learner = builder.build_learner(cfg, 0, self.model, self.transport, num_buffers=1)
-        self.buffer = builder.build_buffer(cfg, 0, self.env, self.transport, num_buffers=1)
-        self.actor = builder.build_actor(cfg, 0, self.env, self.transport, num_buffers=1)
+        self.buffer = builder.build_buffer(cfg, 0, env, self.transport, num_buffers=1)
+        self.actor = builder.build_actor(cfg, 0, env, self.transport, num_buffers=1)
         self.evaluator = builder.build_evaluator(cfg, self.eval_env, self.transport)
         self._episodes = self.transport.subscribe(Channel.EPISODES)
         self.recent_returns: deque[float] = deque(maxlen=20)
@@ -213,7 +213,7 @@ class SingleProcessTrainer:
         ]
 
     def close(self) -> None:
-        self.env.close()
+        self.actor.env.close()
         self.eval_env.close()
         self.run_dir.close()
 

@@ -140,3 +140,53 @@ def test_restarted_owner_outranks_its_former_self():
     transport.publish(Channel.WEIGHTS, WeightsMessage(incarnation=2, version=300, groups=groups))
     learner.update()
     assert (model.incarnation, model.version) == (2, 300)  # a new life wins, at a lower version
+
+
+class FlakyPendulum(__import__("gymnasium").Wrapper):
+    """Pendulum whose simulator 'crashes' on its 30th step."""
+
+    made = 0
+
+    def __init__(self):
+        import gymnasium
+
+        super().__init__(gymnasium.make("Pendulum-v1"))
+        FlakyPendulum.made += 1
+        self.steps = 0
+
+    def step(self, action):
+        self.steps += 1
+        if self.steps == 30 and FlakyPendulum.made == 1:
+            raise RuntimeError("simulation died")
+        return self.env.step(action)
+
+
+def test_actor_rebuilds_its_env_after_a_failure():
+    from pabal.algo.networks import TanhGaussianPolicy
+    from pabal.roles.actor import ActorRole
+    from pabal.transport.base import Channel
+    from pabal.transport.inproc import InProcTransport
+
+    FlakyPendulum.made = 0
+    transport = InProcTransport()
+    chunks = transport.subscribe(Channel.TRANSITIONS, 0)
+    episodes = transport.subscribe(Channel.EPISODES)
+    policy = TanhGaussianPolicy(3, torch.tensor([-2.0]), torch.tensor([2.0]), 1, 8, "relu")
+    actor = ActorRole(
+        0,
+        FlakyPendulum(),
+        policy,
+        transport,
+        num_buffers=1,
+        chunk_size=1000,
+        warmup_steps=10**6,
+        seed=0,
+        make_env=FlakyPendulum,
+    )
+    for _ in range(100):
+        actor.step()
+    actor.flush()
+    assert actor.env_failures == 1 and FlakyPendulum.made == 2
+    sent = sum(len(c) for c in chunks.drain())
+    assert actor.env_steps == 99 and sent == 99 - 29  # the broken episode's 29 steps are gone
+    assert episodes.drain() == []

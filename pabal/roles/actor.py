@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -37,9 +39,12 @@ class ActorRole:
         chunk_size: int,
         warmup_steps: int,
         seed: int,
+        make_env: Callable[[], gym.Env] | None = None,
     ) -> None:
         self.index = index
         self.env = env
+        self.make_env = make_env  # to rebuild the env after a simulator failure
+        self.env_failures = 0
         self.policy = policy
         self.transport = transport
         self.num_buffers = num_buffers
@@ -57,7 +62,7 @@ class ActorRole:
         self._episode_return = 0.0
         self._episode_length = 0
         self.last_return: float | None = None
-        obs, _ = env.reset(seed=seed)
+        obs, _ = self.env.reset(seed=seed)
         self._obs = np.asarray(obs, np.float32)
         self._weights = transport.subscribe(Channel.POLICY)
 
@@ -106,9 +111,29 @@ class ActorRole:
     def step(self) -> bool:
         self.update()
         action = self.select_action(self._obs)
-        next_obs, reward, terminated, truncated, info = self.env.step(action)
+        try:
+            next_obs, reward, terminated, truncated, info = self.env.step(action)
+        except Exception as exc:  # a simulator failure must not take the actor down
+            if self.make_env is None:
+                raise
+            self._recover(exc)
+            return True
         self.observe(action, np.asarray(next_obs, np.float32), reward, terminated, truncated, info)
         return True
+
+    def _recover(self, exc: Exception) -> None:
+        """Rebuild the env after a failure and discard the broken episode's unsent part."""
+        self.env_failures += 1
+        print(
+            f"actor {self.index}: env failed ({type(exc).__name__}: {exc}); rebuilding", flush=True
+        )
+        self._chunk = []
+        self._episode_return, self._episode_length = 0.0, 0
+        with contextlib.suppress(Exception):  # a broken env may fail to close; it is replaced
+            self.env.close()
+        self.env = self.make_env()  # type: ignore[misc]
+        obs, _ = self.env.reset(seed=int(self.rng.integers(2**31)))
+        self._obs = np.asarray(obs, np.float32)
 
     def flush(self) -> None:
         """Send what is buffered to the next buffer (round-robin)."""

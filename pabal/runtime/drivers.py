@@ -36,8 +36,8 @@ class ActorDriver:
     """An env and a policy copy; pauses while every buffer says learners are behind."""
 
     def __init__(self, cfg: TrainConfig, index: int, transport: ZenohTransport, restarts: int):
-        self.env = builder.make_env(cfg.env)
-        self.role = builder.build_actor(cfg, index, self.env, transport, cfg.topology.buffers)
+        env = builder.make_env(cfg.env)
+        self.role = builder.build_actor(cfg, index, env, transport, cfg.topology.buffers)
         if restarts:  # a restarted actor acts on the policy at once
             self.role.warmup_steps = 0
         self._buffers = transport.subscribe_key(
@@ -69,11 +69,12 @@ class ActorDriver:
             "weight_version": r.version,
             "paused": self.paused,
             "rejected": r.rejected,
+            "env_failures": r.env_failures,
         }
 
     def finish(self) -> None:
         self.role.flush()
-        self.env.close()
+        self.role.env.close()
 
 
 class BufferDriver:
