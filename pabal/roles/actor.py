@@ -11,18 +11,9 @@ import numpy as np
 import torch
 
 from pabal.algo.networks import TanhGaussianPolicy
-from pabal.messages import EpisodeMessage, TransitionChunk, WeightsMessage
+from pabal.messages import EpisodeMessage, TransitionChunk
+from pabal.roles.policy_copy import PolicyCopy
 from pabal.transport.base import Channel, Transport
-
-
-def load_policy(policy: TanhGaussianPolicy, flat: np.ndarray | None) -> bool:
-    """Load a flat policy vector; False (and nothing changed) if it does not fit."""
-    n = sum(p.numel() for p in policy.parameters())
-    if flat is None or flat.shape != (n,) or not np.isfinite(flat).all():
-        return False
-    with torch.no_grad():
-        torch.nn.utils.vector_to_parameters(torch.from_numpy(flat.copy()), policy.parameters())
-    return True
 
 
 class ActorRole:
@@ -52,9 +43,6 @@ class ActorRole:
         self.warmup_steps = warmup_steps
         self.rng = np.random.default_rng(seed)
         self.generator = torch.Generator().manual_seed(seed)
-        self.version = -1
-        self.incarnation = -1
-        self.rejected = 0
         self.env_steps = 0
         self.episodes = 0
         self._next_buffer = index % num_buffers
@@ -64,7 +52,7 @@ class ActorRole:
         self.last_return: float | None = None
         obs, _ = self.env.reset(seed=seed)
         self._obs = np.asarray(obs, np.float32)
-        self._weights = transport.subscribe(Channel.POLICY)
+        self.copy = PolicyCopy(policy, transport)
 
     def select_action(self, obs: np.ndarray) -> np.ndarray:
         """Uniform random during warm-up, then a sample of pi(.|s)."""
@@ -98,15 +86,15 @@ class ActorRole:
 
     def update(self) -> None:
         """Take the newest policy weights, if newer than ours."""
-        received: list[WeightsMessage] = self._weights.drain()
-        if not received:
-            return
-        latest = received[-1]
-        if (latest.incarnation, latest.version) > (self.incarnation, self.version):
-            if load_policy(self.policy, latest.groups.get("policy")):
-                self.incarnation, self.version = latest.incarnation, latest.version
-            else:
-                self.rejected += 1
+        self.copy.update()
+
+    @property
+    def version(self) -> int:
+        return self.copy.version
+
+    @property
+    def rejected(self) -> int:
+        return self.copy.rejected
 
     def step(self) -> bool:
         self.update()

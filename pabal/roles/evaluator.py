@@ -10,8 +10,8 @@ import numpy as np
 import torch
 
 from pabal.algo.networks import TanhGaussianPolicy
-from pabal.messages import EvalMessage, WeightsMessage
-from pabal.roles.actor import load_policy
+from pabal.messages import EvalMessage
+from pabal.roles.policy_copy import PolicyCopy
 from pabal.transport.base import Channel, Transport
 
 # Outcomes the merge env reports, in display order; others follow alphabetically.
@@ -62,22 +62,20 @@ class EvaluatorRole:
         self.episodes = episodes
         self.best_of = best_of
         self.seed = seed
-        self.version = -1
-        self.incarnation = -1
-        self.rejected = 0
         self.evaluations = 0
-        self._weights = transport.subscribe(Channel.POLICY)
+        self.copy = PolicyCopy(policy, transport)
 
     def update(self) -> None:
-        received: list[WeightsMessage] = self._weights.drain()
-        if not received:
-            return
-        latest = received[-1]
-        if (latest.incarnation, latest.version) > (self.incarnation, self.version):
-            if load_policy(self.policy, latest.groups.get("policy")):
-                self.incarnation, self.version = latest.incarnation, latest.version
-            else:
-                self.rejected += 1
+        """Take the newest policy weights, if newer than ours."""
+        self.copy.update()
+
+    @property
+    def version(self) -> int:
+        return self.copy.version
+
+    @property
+    def rejected(self) -> int:
+        return self.copy.rejected
 
     def evaluate(self, env_steps: int) -> EvalMessage:
         """Evaluate the newest weights received; seeds differ per evaluation, fixed per run."""

@@ -1,0 +1,43 @@
+"""A local copy of the policy that follows the parameter owner's broadcasts (actor, evaluator)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from pabal.algo.networks import TanhGaussianPolicy
+from pabal.messages import WeightsMessage
+from pabal.transport.base import Channel, Transport
+
+
+def load_policy(policy: TanhGaussianPolicy, flat: np.ndarray | None) -> bool:
+    """Load a flat policy vector; False (and nothing changed) if it does not fit."""
+    n = sum(p.numel() for p in policy.parameters())
+    if flat is None or flat.shape != (n,) or not np.isfinite(flat).all():
+        return False
+    with torch.no_grad():
+        torch.nn.utils.vector_to_parameters(torch.from_numpy(flat.copy()), policy.parameters())
+    return True
+
+
+class PolicyCopy:
+    """Takes the newest weights by (incarnation, version); counts broadcasts that do not fit."""
+
+    def __init__(self, policy: TanhGaussianPolicy, transport: Transport) -> None:
+        self.policy = policy
+        self.version = -1
+        self.incarnation = -1
+        self.rejected = 0
+        self._weights = transport.subscribe(Channel.POLICY)
+
+    def update(self) -> None:
+        received: list[WeightsMessage] = self._weights.drain()
+        if not received:
+            return
+        latest = received[-1]
+        if (latest.incarnation, latest.version) <= (self.incarnation, self.version):
+            return
+        if load_policy(self.policy, latest.groups.get("policy")):
+            self.incarnation, self.version = latest.incarnation, latest.version
+        else:
+            self.rejected += 1
