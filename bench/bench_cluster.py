@@ -66,22 +66,37 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def sample_counters(endpoint: str, seconds: float) -> dict[tuple[str, int], dict[str, float]]:
+def sample_counters(
+    endpoint: str, seconds: float, need: tuple[tuple[str, int], ...] = (("owner", 0),)
+) -> dict[tuple[str, int], dict[str, float]]:
+    """The newest counters of every process heard within `seconds` (longer until `need` is)."""
     t = ZenohTransport(session_config("client", connect=[endpoint]), run=RUN, sender="bench")
     sub = t.subscribe_key(keys.all_heartbeats(RUN), Channel.HEARTBEAT)
-    time.sleep(seconds)
-    latest = {(hb.role, hb.index): hb.counters for hb in sub.drain()}
+    latest: dict[tuple[str, int], dict[str, float]] = {}
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline or not all(k in latest for k in need):
+        time.sleep(0.2)
+        for hb in sub.drain():
+            if hb.state == "running":
+                latest[(hb.role, hb.index)] = hb.counters
+        if time.monotonic() > deadline + 30:
+            raise RuntimeError(f"no heartbeat from {need} within {seconds + 30:.0f}s")
     t.close()
     return latest
 
 
-def cluster_rates(actors: int, buffers: int, learners: int, seconds: float) -> tuple[float, float]:
+def cluster_rates(
+    actors: int, buffers: int, learners: int, seconds: float, ratio: bool = True
+) -> tuple[float, float]:
     """(env steps/s, updates/s) of a running cluster, measured after learning starts."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "cluster.yaml"
-        path.write_text(yaml.safe_dump(base_config(Path(tmp), actors, buffers, learners, port)))
+        cfg = base_config(Path(tmp), actors, buffers, learners, port)
+        if not ratio:  # let actors and learners run free, to see each side's capacity
+            cfg["buffer"]["samples_per_insert"] = None
+        path.write_text(yaml.safe_dump(cfg))
         proc = subprocess.Popen(
             [sys.executable, "-m", "pabal.cli.launch", str(path)],
             stdout=subprocess.DEVNULL,
@@ -140,11 +155,11 @@ def overhead(seconds: float) -> None:
 
 
 def scaling(seconds: float) -> None:
-    table = Table(title="aggregate throughput on this machine (actors = learners, buffers)")
+    table = Table(title="aggregate throughput, replay-ratio limiter off (actors = learners)")
     for col in ("actors", "buffers", "learners", "processes", "env steps/s", "updates/s"):
         table.add_column(col, justify="right")
     for n, buffers in ((1, 1), (2, 2), (4, 4), (6, 4)):
-        steps, updates = cluster_rates(n, buffers, n, seconds)
+        steps, updates = cluster_rates(n, buffers, n, seconds, ratio=False)
         table.add_row(
             str(n), str(buffers), str(n), str(2 * n + buffers + 2), f"{steps:.1f}", f"{updates:.1f}"
         )

@@ -382,6 +382,7 @@ def probe(endpoint: str, seconds: float) -> None:
                 beats[f"{hb.role}:{hb.index}"] = {
                     "pid": hb.pid,
                     "state": hb.state,
+                    "uptime": hb.uptime_s,
                     "counters": hb.counters,
                 }
             if time.monotonic() >= next_print:

@@ -1,5 +1,5 @@
 # The default cluster for one machine: the paper's 6 actors, 4 buffers and 6 learners plus the
-# parameter owner and the evaluator, 18 processes talking over Zenoh on loopback.
+# parameter owner and the evaluator (18 processes) and the Zenoh router, on loopback.
 # `make run` starts it with a budget that finishes in a few minutes on 2 cores; raise
 # budget.updates (the paper: 1,000,000) for a real run.
 mode: cluster

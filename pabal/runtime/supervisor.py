@@ -16,6 +16,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 MAX_BACKOFF_S = 30.0
+# A process that ran this long before dying counts as having been healthy: its backoff and its
+# run of consecutive failures start again from zero.
+HEALTHY_S = 60.0
 
 
 @dataclass
@@ -28,6 +31,7 @@ class Child:
     essential: bool = True
     proc: subprocess.Popen | None = None
     restarts: int = 0
+    streak: int = 0  # consecutive restarts without a healthy run in between
     restart_at: float | None = None
     started_at: float = 0.0
     recoveries: list[float] = field(default_factory=list)
@@ -39,7 +43,12 @@ class CannotRun(Exception):
 
 
 class Supervisor:
-    """Restarts a crashed child after an exponential backoff, up to `max_restarts` times."""
+    """Restarts a crashed child after an exponential backoff.
+
+    A child that keeps dying within `HEALTHY_S` of its start is given up after `max_restarts`
+    such restarts in a row; one that dies after running healthily starts a fresh streak, so
+    a run of days survives occasional crashes.
+    """
 
     def __init__(self, max_restarts: int, backoff_s: float) -> None:
         self.max_restarts = max_restarts
@@ -87,15 +96,18 @@ class Supervisor:
                 continue
             if child.restart_at is None:
                 child.died_at = now
-                if child.restarts >= self.max_restarts:
+                if now - child.started_at >= HEALTHY_S:
+                    child.streak = 0
+                if child.streak >= self.max_restarts:
                     raise CannotRun(
-                        f"{child.name} exited with {code} after {child.restarts} restarts"
+                        f"{child.name} exited with {code} after {child.streak} restarts in a row"
                     )
-                delay = min(self.backoff_s * 2**child.restarts, MAX_BACKOFF_S)
+                delay = min(self.backoff_s * 2**child.streak, MAX_BACKOFF_S)
                 child.restart_at = now + delay
                 events.append(f"{child.name} exited with {code}; restart in {delay:.1f}s")
             elif now >= child.restart_at:
                 child.restarts += 1
+                child.streak += 1
                 child.restart_at = None
                 self._start(child)
                 events.append(f"{child.name} restarted ({child.restarts})")

@@ -116,6 +116,7 @@ class ZenohTransport:
         self._counts: Counter[str] = Counter()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._seq: Counter[str] = Counter()
+        self._matched: set[str] = set()  # keys whose publisher has reached a subscriber
         self._declared: list[Any] = []
         self._subscriptions: list[ZenohSubscription] = []
         self._handlers: dict[str, tuple[Channel, Callable[[Any], Any]]] = {}
@@ -142,9 +143,21 @@ class ZenohTransport:
         seq = self._seq[key_expr]
         self._seq[key_expr] += 1
         try:
-            self._publisher(key_expr, channel).put(encode(message, self.run, self.sender, seq))
+            publisher = self._publisher(key_expr, channel)
+            if channel not in DROPPABLE:
+                self._count_unrouted(key_expr, channel, publisher)
+            publisher.put(encode(message, self.run, self.sender, seq))
         except zenoh.ZError:
             self._counts[f"send_failed/{channel.value}"] += 1
+
+    def _count_unrouted(self, key_expr: str, channel: Channel, publisher: zenoh.Publisher) -> None:
+        """Count a message that must not be lost but goes nowhere: its key had subscribers,
+        and none is reachable now (the link to the router is down, or they all went away).
+        A new publisher reports no match until the router answers, so it is not counted."""
+        if publisher.matching_status.matching:
+            self._matched.add(key_expr)
+        elif key_expr in self._matched:
+            self._counts[f"unrouted/{channel.value}"] += 1
 
     def wanted(self, channel: Channel) -> bool:
         publisher = self._publisher(keys.key(self.run, channel), channel)
