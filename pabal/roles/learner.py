@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import torch
 
 from pabal.algo.dsac import DSACModel, compute_gradients
 from pabal.messages import Batch, BatchReply, BatchRequest, GradientMessage, WeightsMessage
 from pabal.transport.base import Channel, Transport
+
+# How long a learner waits for newer weights before computing on the ones it has again.
+PACE_TIMEOUT_S = 1.0
 
 
 class LearnerRole:
@@ -37,6 +42,7 @@ class LearnerRole:
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self.gradients_per_version = gradients_per_version
         self._on_version: tuple[tuple[int, int], int] = ((-1, -1), 0)
+        self._last_gradient_at = 0.0
         self.waiting = 0  # steps spent waiting for newer weights
         self.steps = 0
         self.starved = 0
@@ -64,7 +70,7 @@ class LearnerRole:
         weights = (self.model.incarnation, self.model.version)
         done_on, count = self._on_version
         count = count if done_on == weights else 0
-        if count >= self.gradients_per_version:
+        if count >= self.gradients_per_version and not self._pace_expired():
             self.waiting += 1
             return False
         batch = self._fetch()
@@ -77,6 +83,7 @@ class LearnerRole:
         grads = compute_gradients(self.model, self._to_torch(batch), self.generator)
         self.transport.publish(Channel.GRADIENTS, self._message(grads))
         self._on_version = (weights, count + 1)
+        self._last_gradient_at = time.monotonic()
         self.steps += 1
         return True
 
@@ -90,6 +97,11 @@ class LearnerRole:
             if reply is not None and reply.batch is not None:
                 return reply.batch
         return None
+
+    def _pace_expired(self) -> bool:
+        """No newer weights for a while: the owner may have dropped our gradients, so go on
+        rather than wait for a version that will not come."""
+        return time.monotonic() - self._last_gradient_at > PACE_TIMEOUT_S
 
     def _fits(self, batch: Batch[np.ndarray]) -> bool:
         n, obs_dim = self.batch_size, self.model.policy.net[0].in_features

@@ -11,8 +11,9 @@ from pabal.algo.dsac import DSACModel, DSACOptimizer, Gradients
 from pabal.messages import GradientMessage, WeightsMessage
 from pabal.transport.base import Channel, Transport
 
-# Larger gradient entries cannot come from a sane learner; they would poison Adam's moments.
-MAX_ABS_GRADIENT = 1e6
+# Larger entries would overflow Adam's float32 second moment (g^2 > 3.4e38) and kill those
+# coordinates for good; anything below is left to Adam, which is invariant to gradient scale.
+MAX_ABS_GRADIENT = 1e15
 
 
 class ParameterOwnerRole:
