@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import signal
 import socket
-import threading
 import time
 from pathlib import Path
 
@@ -20,6 +19,7 @@ from pabal.messages import Control, EpisodeMessage, EvalMessage, Heartbeat
 from pabal.progress import TrainingProgress
 from pabal.roles.evaluator import eval_metrics
 from pabal.rundir import RunDir
+from pabal.runtime.signals import StopRequest
 from pabal.runtime.supervisor import CannotRun, Supervisor, python_module
 from pabal.runtime.worker import client_transport
 from pabal.transport import keys
@@ -147,8 +147,7 @@ class Launcher:
         self.leader = node == cfg.cluster.leader
         c = cfg.cluster
         self.supervisor = Supervisor(c.max_restarts, c.restart_backoff_s)
-        self._stop = threading.Event()
-        self.interrupted = False
+        self._stop: StopRequest | None = None
 
     def _add_processes(self) -> None:
         logs = self.run_dir.root / "logs"
@@ -174,8 +173,7 @@ class Launcher:
         return args
 
     def run(self) -> int:
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, self._on_signal)
+        self._stop = StopRequest()
         self._add_processes()
         self.supervisor.start_all()
         try:
@@ -209,7 +207,7 @@ class Launcher:
         return code
 
     def _loop(self, transport, control, recorder: Recorder | None, progress) -> int:
-        while not self._stop.is_set():
+        while not self._stop:
             try:
                 for event in self.supervisor.poll():
                     self.run_dir.log(event)
@@ -234,6 +232,7 @@ class Launcher:
             time.sleep(POLL_S)
         return EXIT_INTERRUPTED if self.interrupted else EXIT_OK
 
-    def _on_signal(self, signum: int, _frame: object) -> None:
-        self.interrupted = signum == signal.SIGINT
-        self._stop.set()
+    @property
+    def interrupted(self) -> bool:
+        """Stopped by Ctrl-C (SIGINT), as opposed to SIGTERM or the budget."""
+        return self._stop is not None and self._stop.signum == signal.SIGINT

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
+import os
+import time
 
 import zenoh
 
+from pabal.runtime.signals import StopRequest
 from pabal.transport.zenoh_transport import session_config
 
 
@@ -28,12 +29,12 @@ def main(argv: list[str] | None = None) -> int:
             "connect_certificate": args.tls_cert,
             "connect_private_key": args.tls_key,
         }
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = StopRequest()
     session = zenoh.open(session_config("router", listen=args.listen, tls=tls))
     print(f"router listening on {', '.join(args.listen)}", flush=True)
-    stop.wait()
+    launcher = os.getppid()
+    while not stop and os.getppid() == launcher:  # also end if the launcher died
+        time.sleep(0.2)
     session.close()
     return 0
 

@@ -8,14 +8,14 @@ way out the role finishes cleanly (the parameter owner writes its final checkpoi
 from __future__ import annotations
 
 import argparse
-import signal
+import os
 import sys
-import threading
 from pathlib import Path
 
 from pabal.config import ROLES, ConfigError, TrainConfig, load_config
 from pabal.messages import Control
 from pabal.runtime.drivers import make_driver
+from pabal.runtime.signals import StopRequest
 from pabal.runtime.telemetry import Heartbeater
 from pabal.transport.base import Channel
 from pabal.transport.zenoh_transport import ZenohTransport, session_config
@@ -40,20 +40,22 @@ def client_transport(cfg: TrainConfig, sender: str) -> ZenohTransport:
 
 
 def serve(cfg: TrainConfig, role: str, index: int, restarts: int) -> int:
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = StopRequest()
+    launcher = os.getppid()
     transport = client_transport(cfg, f"{role}-{index}")
     control = transport.subscribe(Channel.CONTROL)
     heart = Heartbeater(transport, role, index, restarts)
     heart.beat({}, state="starting")  # visible at once, before the (slower) role build
     driver = make_driver(cfg, role, index, transport, restarts)
     try:
-        while not stop.is_set():
+        while not stop:
             did = driver.step()
             transport.pump()
             commands: list[Control] = control.drain()
             if any(c.command == "stop" for c in commands):
+                break
+            if os.getppid() != launcher:  # the launcher died without stopping us
+                print(f"{role}:{index}: launcher gone; stopping", flush=True)
                 break
             heart.maybe_beat(driver.counters())
             if not did:

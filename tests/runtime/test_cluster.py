@@ -154,3 +154,46 @@ def test_unknown_node_is_a_clear_error(tmp_path):
     proc = launch(path, "--node", "nope")
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 2 and "--node" in out
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def wait_for_processes(endpoint: str, n: int, timeout: float = 90.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        beats = heartbeats(endpoint, 1.5)
+        if len(beats) == n and all(hb.state == "running" for hb in beats.values()):
+            return beats
+    raise AssertionError("cluster did not come up")
+
+
+def test_repeated_signals_still_stop_cleanly(tmp_path):
+    path, endpoint = cluster_file(tmp_path, updates=100_000)
+    proc = launch(path)
+    beats = wait_for_processes(endpoint, 5)
+    for _ in range(3):  # an impatient user: Ctrl-C, Ctrl-C, Ctrl-C
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.05)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, out
+    assert not any(alive(hb.pid) for hb in beats.values())
+
+
+def test_workers_leave_when_the_launcher_is_killed(tmp_path):
+    path, endpoint = cluster_file(tmp_path, updates=100_000)
+    proc = launch(path)
+    beats = wait_for_processes(endpoint, 5)
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 60
+    while any(alive(hb.pid) for hb in beats.values()) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert not any(alive(hb.pid) for hb in beats.values())
+    state = load_latest(tmp_path / "runs" / "c" / "checkpoints")  # the owner checkpointed
+    assert state["owner"]["version"] > 0
