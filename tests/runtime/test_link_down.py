@@ -165,12 +165,15 @@ def test_link_down_10s_and_back(tmp_path: Path) -> None:
         after = probe.last()
         running = {node: p.poll() is None for node, p in launchers.items()}
     finally:
-        for p in launchers.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in launchers.values():
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(timeout=30)
+        # Actor nodes first, so that their last chunks reach a leader that still listens;
+        # then the leader, whose owner writes the final checkpoint.
+        for group in ([p for n, p in launchers.items() if n != demo.LEADER], launchers.values()):
+            for p in group:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGINT)
+            for p in group:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    p.wait(timeout=30)
         if probe is not None:
             probe.close(timeout=20)
         for p in launchers.values():
