@@ -1,13 +1,20 @@
 # Set-up and the two everyday commands. Each target creates or updates .venv first.
 #   make run    train on the default config (see README)
 #   make test   run the test suite
+#   make curves training curves: 5 seeds x (with, without r_safe) on configs/merge-2core.yaml
+#               with CURVE_UPDATES updates each, then docs/img/training-curves.png
+#               (make -j2 curves runs two at a time)
 VENV ?= .venv
 PYTHON ?= python3
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 RUN_NAME ?= cluster-$(shell date +%Y%m%d-%H%M%S)
 
-.PHONY: run test lint bench
+CURVE_SEEDS ?= 0 1 2 3 4
+CURVE_UPDATES ?= 20000
+CURVE_RUNS := $(foreach s,$(CURVE_SEEDS),curve-safe-$(s) curve-nosafe-$(s))
+
+.PHONY: run test lint bench curves
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,3 +34,20 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/bench_learner.py
+
+# One cluster per run, each on its own port; a finished run leaves a stamp, so a stopped
+# `make curves` redoes only what is missing (an unfinished run resumes from its checkpoint).
+curves: $(CURVE_RUNS:%=runs/.done/%)
+	$(VENV)/bin/pabal curves $(CURVE_RUNS:%=runs/%) --out docs/img/training-curves.png
+
+runs/.done/curve-%: $(STAMP)
+	@mkdir -p runs/.done
+	set -e; name=curve-$*; seed=$${name##*-}; variant=$${name%-*}; variant=$${variant#curve-}; \
+	safe=true; off=0; [ $$variant = safe ] || { safe=false; off=1; }; \
+	port=$$((7470 + 2 * seed + off)); \
+	resume=$$([ -f runs/$$name/config.yaml ] && echo --resume || true); \
+	$(VENV)/bin/pabal-launch configs/merge-2core.yaml $$resume --set run.name=$$name \
+		--set run.seed=$$seed --set env.kwargs.safety_reward=$$safe \
+		--set budget.updates=$(CURVE_UPDATES) --set eval.interval_updates=2500 \
+		--set "cluster.listen=[\"tcp/127.0.0.1:$$port\"]" --set run.progress=false
+	touch $@

@@ -10,6 +10,9 @@ env:
   id: pabal/OnRampMerge-v0
   kwargs: {density: medium, safety_reward: true}
   eval_kwargs: {backend: traci}
+buffer:
+  # Warm up on the untrained policy's actions: uniform ones leave the road within 3 steps.
+  warmup_actions: policy
 eval:
   interval_updates: 20000
 budget:

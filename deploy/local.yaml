@@ -18,6 +18,9 @@ env:
   id: pabal/OnRampMerge-v0
   kwargs:
     density: medium
+buffer:
+  # Warm up on the untrained policy's actions: uniform ones leave the road within 3 steps.
+  warmup_actions: policy
 topology:
   actors: 6
   buffers: 4

@@ -302,7 +302,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             outcome=outcome,
             d_v=d_v,
             d_safe=d_safe,
-            d_m=pos.d_m,
+            d_m=0.0 if pos.on_ramp else pos.d_m,  # see docs/env.md, "Reward"
             heading=pos.heading,
             d_c=pos.d_c,
             speed=v,

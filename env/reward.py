@@ -12,6 +12,9 @@ k_e: the text calls it negative, Table 1 gives +0.5. With the linear form printe
 k_e would pay the ego for driving slowly, down to standing still, which contradicts "to enhance
 efficiency"; so the table's +0.5 is used (faster than v_exp earns, slower costs).
 
+The env passes d_m = 0 on the ramp (see docs/env.md, "Reward"): there the d_m term would only
+charge for time, more than a failure costs.
+
 d_v is capped at `d_v_cap`: the formula pays in proportion to the distance of the nearest
 vehicle, and without a cap an empty road would pay without bound. d_safe is the sum of the
 radii of the two vehicles' covering circles (each vehicle covered by two circles of radius

@@ -98,6 +98,7 @@ def build_actor(
         chunk_size=cfg.actor.chunk_size,
         warmup_steps=cfg.buffer.warmup_steps // num_actors,
         seed=cfg.run.seed + 1000 * (index + 1),
+        uniform_warmup=cfg.buffer.warmup_actions == "uniform",
         make_env=lambda: make_env(cfg.env),
     )
 

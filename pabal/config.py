@@ -84,8 +84,11 @@ class BufferConfig(Strict):
     capacity: int = Field(default=1_000_000, ge=1)
     # Learners wait until this many transitions are stored (DSAC-v1: 2,000).
     min_fill: int = Field(default=10_000, ge=1)
-    # Actors take uniform random actions for their first warmup_steps env steps.
+    # Actors' first warmup_steps env steps: uniform random actions ("uniform", as in SAC), or
+    # samples of the untrained policy ("policy", as DSAC-v1's and GOPS's samplers do): gentler
+    # actions, on tasks where uniform ones end every episode within a few steps.
     warmup_steps: int = Field(default=10_000, ge=0)
+    warmup_actions: Literal["uniform", "policy"] = "uniform"
     # Sampled transitions per inserted transition (Reverb's SampleToInsertRatio); with batch
     # 256 and one update per env step this is 256. None disables the limiter.
     samples_per_insert: float | None = Field(default=256.0, gt=0)

@@ -30,6 +30,7 @@ class ActorRole:
         chunk_size: int,
         warmup_steps: int,
         seed: int,
+        uniform_warmup: bool = True,
         make_env: Callable[[], gym.Env] | None = None,
     ) -> None:
         self.index = index
@@ -41,6 +42,7 @@ class ActorRole:
         self.num_buffers = num_buffers
         self.chunk_size = chunk_size
         self.warmup_steps = warmup_steps
+        self.uniform_warmup = uniform_warmup
         self.rng = np.random.default_rng(seed)
         self.generator = torch.Generator().manual_seed(seed)
         self.env_steps = 0
@@ -55,9 +57,10 @@ class ActorRole:
         self.copy = PolicyCopy(policy, transport)
 
     def select_action(self, obs: np.ndarray) -> np.ndarray:
-        """Uniform random during warm-up, then a sample of pi(.|s)."""
+        """Uniform random during a uniform warm-up, otherwise a sample of pi(.|s)."""
         space = self.env.action_space
-        if self.env_steps < self.warmup_steps or self.version < 0:
+        warming_up = self.env_steps < self.warmup_steps or self.version < 0
+        if warming_up and self.uniform_warmup:
             return self.rng.uniform(space.low, space.high).astype(np.float32)
         with torch.no_grad():
             action, _ = self.policy.sample(torch.as_tensor(obs)[None], self.generator)

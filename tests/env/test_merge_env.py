@@ -375,3 +375,15 @@ def test_one_env_per_process_in_a_vector_env():
         assert np.isfinite(reward).all() and not np.array_equal(obs[0], obs[1])
     finally:
         envs.close()
+
+
+def test_distance_to_the_mainline_costs_only_from_the_junction(empty_road):
+    """On the ramp r_task holds no d_m term (a pure time penalty there); past it, it does."""
+    start = G.ramp_point(10.0)
+    empty_road.reset(seed=0, options={"ego_state": [*start, G.ramp_angle, 10.0]})
+    *_, info = empty_road.step([0.0, 0.0])
+    assert info["reward_terms"]["task"] > -1.0  # on the centreline, aligned: d_m alone is -100
+    empty_road.reset(seed=0, options={"ego_state": [120.0, G.accel_center_y, 0.0, 10.0]})
+    *_, info = empty_road.step([0.0, 0.0])
+    d_m = G.main_right_y - G.accel_center_y
+    assert info["reward_terms"]["task"] == pytest.approx(-(d_m**2), abs=0.5)

@@ -1,0 +1,145 @@
+"""`pabal curves`: Fig. 2, training curves over seeds from run directories.
+
+Each run contributes its evaluations (`eval/score`: the paper's mean of the best 3 of 5
+deterministic episodes) against updates; runs are grouped by whether they trained with r_safe.
+At each evaluation point the curve is the mean over the group's seeds and the band the 95%
+Student-t interval of that mean. The budget actually run is written on the figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from scipy import stats as scipy_stats
+
+from pabal.monitor.summary import SummaryError, eval_points, read_config, read_rows, summarize
+
+
+class CurvesError(Exception):
+    """No usable run directory; one line."""
+
+
+@dataclass(frozen=True)
+class Curve:
+    label: str
+    runs: list[str]
+    updates: list[int]
+    mean: list[float]
+    low: list[float]
+    high: list[float]
+    seeds_at: list[int]  # how many runs reached each point
+    budget_updates: int
+    wall_time_s: float
+
+
+def group_label(run_dir: Path) -> str:
+    cfg = read_config(run_dir)
+    if cfg is None:
+        raise CurvesError(f"{run_dir}: no config.yaml (not a run directory)")
+    safe = cfg.env.kwargs.get("safety_reward", True)
+    return "DSAC with safety evaluation" if safe else "DSAC without safety evaluation"
+
+
+def band(values: list[float]) -> tuple[float, float, float]:
+    """Mean and 95% t-interval; a single value has no width."""
+    mean = statistics.fmean(values)
+    if len(values) < 2:
+        return mean, mean, mean
+    half = scipy_stats.t.ppf(0.975, len(values) - 1) * statistics.stdev(values)
+    half /= math.sqrt(len(values))
+    return mean, mean - half, mean + half
+
+
+def build_curve(label: str, run_dirs: list[Path]) -> Curve:
+    per_run: list[dict[int, float]] = []
+    for run in run_dirs:
+        try:
+            per_run.append({p.updates: p.score for p in eval_points(read_rows(run))})
+        except SummaryError as exc:
+            raise CurvesError(str(exc)) from None
+    points = sorted({u for scores in per_run for u in scores})
+    values = [[scores[u] for scores in per_run if u in scores] for u in points]
+    bands = [band(v) for v in values]
+    summaries = [summarize(r) for r in run_dirs]
+    walls = [s.wall_time_s for s in summaries if s.wall_time_s]
+    return Curve(
+        label=label,
+        runs=[str(r) for r in run_dirs],
+        updates=points,
+        mean=[b[0] for b in bands],
+        low=[b[1] for b in bands],
+        high=[b[2] for b in bands],
+        seeds_at=[len(v) for v in values],
+        budget_updates=max(s.updates for s in summaries),
+        wall_time_s=statistics.fmean(walls) if walls else math.nan,
+    )
+
+
+def build_curves(run_dirs: list[Path]) -> list[Curve]:
+    if not run_dirs:
+        raise CurvesError("no run directories given")
+    groups: dict[str, list[Path]] = {}
+    for run in run_dirs:
+        groups.setdefault(group_label(run), []).append(run)
+    return [build_curve(label, runs) for label, runs in sorted(groups.items())]
+
+
+def plot_curves(curves: list[Curve], out: Path, note: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    for c in curves:
+        (line,) = ax.plot(c.updates, c.mean, marker="o", ms=3, label=f"{c.label} ({len(c.runs)})")
+        ax.fill_between(c.updates, c.low, c.high, color=line.get_color(), alpha=0.2, lw=0)
+    ax.set(
+        xlabel="iterations (updates)",
+        ylabel="mean return of the best 3 of 5 episodes",
+        title="Training curves: mean over seeds, 95% confidence band",
+    )
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", title="variant (seeds)")
+    fig.text(0.01, 0.01, note, fontsize=8, color="dimgrey")
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def default_note(curves: list[Curve]) -> str:
+    budget = max(c.budget_updates for c in curves)
+    walls = [c.wall_time_s for c in curves if not math.isnan(c.wall_time_s)]
+    wall = f", about {statistics.fmean(walls) / 60:.0f} min per run" if walls else ""
+    return f"budget: {budget:,} updates per run (the paper: 1,000,000){wall}"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("runs", type=Path, nargs="+", help="run directories (one per seed)")
+    parser.add_argument("--out", type=Path, default=Path("curves/training-curves.png"))
+    parser.add_argument("--note", help="text under the figure (default: the budget run)")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        curves = build_curves(args.runs)
+    except CurvesError as exc:
+        print(f"pabal curves: error: {exc}", file=sys.stderr)
+        return 2
+    note = args.note or default_note(curves)
+    png = plot_curves(curves, args.out, note)
+    data = args.out.with_suffix(".json")
+    data.write_text(json.dumps({"note": note, "curves": [asdict(c) for c in curves]}, indent=2))
+    for c in curves:
+        last = f"{c.mean[-1]:.1f} [{c.low[-1]:.1f}, {c.high[-1]:.1f}]" if c.mean else "none"
+        print(f"{c.label}: {len(c.runs)} runs, last evaluation {last}")
+    print(f"wrote {png} and {data}")
+    return 0

@@ -1,0 +1,313 @@
+"""`pabal eval`: Table 3 by many trials per method, spread over the machine's cores.
+
+Trial i of every method runs the scene `env.reset(seed=seed + i)`, so methods meet the same
+traffic. Each worker process holds one libsumo env (one simulation per process), the policies
+and the shields. Every finished trial is appended to `trials.jsonl` at once: an interrupted
+evaluation loses nothing, and the same command continues it (with more `--trials`, too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+from pabal.experiments.methods import BY_NAME, METHODS, Method
+from pabal.experiments.stats import MethodSummary, summarize_method
+from pabal.experiments.table import markdown_table
+from pabal.experiments.trials import TrialResult
+
+TRIALS_FILE, SETTINGS_FILE = "trials.jsonl", "settings.json"
+RESULTS_FILE, TABLE_FILE = "results.json", "table.md"
+
+
+class EvalError(Exception):
+    """Bad settings or an output directory that belongs to another evaluation; one line."""
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """What defines the trials (saved with them; a continued evaluation must match)."""
+
+    methods: tuple[str, ...]
+    density: str
+    seed: int
+    policies: dict[str, str]  # variant ("safe", "nosafe") -> path
+    policy_sha256: dict[str, str]
+
+    def comparable(self) -> dict[str, Any]:
+        return {"density": self.density, "seed": self.seed, "policy_sha256": self.policy_sha256}
+
+
+def make_settings(
+    methods: list[str], density: str, seed: int, policies: dict[str, Path]
+) -> EvalSettings:
+    unknown = [m for m in methods if m not in BY_NAME]
+    if unknown:
+        raise EvalError(f"unknown method {unknown[0]!r}; choose from {', '.join(BY_NAME)}")
+    variants = sorted({BY_NAME[m].policy for m in methods} - {None})
+    missing = [str(policies[v]) for v in variants if not policies[v].is_file()]
+    if missing:
+        raise EvalError(f"{missing[0]}: policy file not found")
+    return EvalSettings(
+        methods=tuple(methods),
+        density=density,
+        seed=seed,
+        policies={v: str(policies[v]) for v in variants},
+        policy_sha256={v: _sha256(policies[v]) for v in variants},
+    )
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+# --- the worker side ---------------------------------------------------------------------------
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(settings: EvalSettings) -> None:
+    """Build the env, the policies and the drivers once per process."""
+    import gymnasium as gym
+    import torch
+
+    import pabal.env  # noqa: F401 (registers pabal/OnRampMerge-v0)
+    from pabal.experiments.gap_acceptance import GapAcceptanceController
+    from pabal.experiments.policy_file import read_policy
+    from pabal.experiments.trials import BaselineDriver, PolicyDriver
+    from pabal.shield import SafetyShield
+
+    torch.set_num_threads(1)
+    env = gym.make("pabal/OnRampMerge-v0", density=settings.density)
+    policies = {v: read_policy(p) for v, p in settings.policies.items()}
+
+    def driver(m: Method) -> Any:
+        if m.policy is None:
+            return BaselineDriver(GapAcceptanceController(env.unwrapped.geometry))
+        shield = None if m.lam is None else SafetyShield(lam=m.lam, footprint=True)
+        return PolicyDriver(policies[m.policy], shield)
+
+    _WORKER.update(env=env, drivers={name: driver(BY_NAME[name]) for name in settings.methods})
+
+
+def _run_task(task: tuple[str, int]) -> dict[str, Any]:
+    from pabal.experiments.trials import run_trial
+
+    method, seed = task
+    return run_trial(_WORKER["env"], _WORKER["drivers"][method], method, seed).to_dict()
+
+
+# --- the coordinating side ---------------------------------------------------------------------
+
+
+class TrialLog:
+    """`trials.jsonl` plus `settings.json` in one output directory."""
+
+    def __init__(self, out: Path, settings: EvalSettings) -> None:
+        self.out = out
+        out.mkdir(parents=True, exist_ok=True)
+        saved = out / SETTINGS_FILE
+        if saved.exists():
+            previous = json.loads(saved.read_text())
+            mine = settings.comparable()
+            for key, value in mine.items():
+                if previous.get(key) != value:
+                    raise EvalError(
+                        f"{out}: holds trials with another {key} ({previous.get(key)!r}); "
+                        "use another --out"
+                    )
+        saved.write_text(json.dumps(asdict(settings), indent=2) + "\n")
+        self.results = [TrialResult(**json.loads(line)) for line in self._lines()]
+
+    def _lines(self) -> Iterator[str]:
+        path = self.out / TRIALS_FILE
+        if not path.exists():
+            return
+        for line in path.read_text().splitlines():
+            if line.strip():
+                yield line
+
+    def done(self) -> set[tuple[str, int]]:
+        return {(r.method, r.seed) for r in self.results}
+
+    def append(self, result: dict[str, Any]) -> None:
+        with open(self.out / TRIALS_FILE, "a") as f:
+            f.write(json.dumps(result) + "\n")
+        self.results.append(TrialResult(**result))
+
+
+def pending_tasks(settings: EvalSettings, trials: int, done: set[tuple[str, int]]) -> list:
+    """Scene-major order: a stopped evaluation has covered every method about equally."""
+    seeds = range(settings.seed, settings.seed + trials)
+    return [(m, s) for s in seeds for m in settings.methods if (m, s) not in done]
+
+
+def run_trials(
+    settings: EvalSettings, trials: int, workers: int, log: TrialLog, progress: Any = None
+) -> None:
+    """Run what `log` lacks, appending each result as it arrives."""
+    tasks = pending_tasks(settings, trials, log.done())
+    if not tasks:
+        return
+    if workers == 1:
+        _init_worker(settings)
+        results: Iterator[dict[str, Any]] = map(_run_task, tasks)
+        _collect(results, log, progress)
+        _WORKER["env"].close()
+        return
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(settings,)) as pool:
+        _collect(pool.imap_unordered(_run_task, tasks, chunksize=2), log, progress)
+
+
+def _collect(results: Iterator[dict[str, Any]], log: TrialLog, progress: Any) -> None:
+    for result in results:
+        log.append(result)
+        if progress is not None:
+            progress()
+
+
+def summaries(settings: EvalSettings, log: TrialLog, trials: int) -> list[MethodSummary]:
+    """One summary per method over its first `trials` scenes."""
+    last = settings.seed + trials
+    by_method = {m: [] for m in settings.methods}
+    for r in log.results:
+        if r.method in by_method and settings.seed <= r.seed < last:
+            by_method[r.method].append(r)
+    return [summarize_method(m, sorted(rs, key=lambda r: r.seed)) for m, rs in by_method.items()]
+
+
+def write_report(out: Path, settings: EvalSettings, table: list[MethodSummary]) -> str:
+    """results.json and table.md; returns the markdown."""
+    from pabal.experiments.methods import PAPER_TABLE_3
+
+    md = markdown_table(table)
+    (out / TABLE_FILE).write_text(md)
+    report = {
+        "settings": asdict(settings),
+        "methods": [s.to_dict() for s in table],
+        "paper": {m: asdict(r) for m, r in PAPER_TABLE_3.items()},
+    }
+    (out / RESULTS_FILE).write_text(json.dumps(report, indent=2) + "\n")
+    return md
+
+
+def default_workers() -> int:
+    return max(1, len(os.sched_getaffinity(0)))
+
+
+ALL_METHODS = [m.name for m in METHODS]
+
+
+# --- the command line --------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--methods",
+        default="all",
+        help=f"comma-separated subset of: {', '.join(ALL_METHODS)} (default: all)",
+    )
+    parser.add_argument(
+        "--trials", type=_positive, default=10_000, help="trials per method (default 10000)"
+    )
+    parser.add_argument(
+        "--workers",
+        type=_positive,
+        default=default_workers(),
+        help="worker processes, one libsumo each (default: one per core)",
+    )
+    parser.add_argument(
+        "--density", choices=("sparse", "medium", "dense"), default="medium", help="traffic"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="scene seed of the first trial")
+    parser.add_argument("--policy-safe", type=Path, default=Path("policies/dsac-safe.pt"))
+    parser.add_argument("--policy-nosafe", type=Path, default=Path("policies/dsac-nosafe.pt"))
+    parser.add_argument("--out", type=Path, default=Path("eval"), help="output directory")
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def run(args: argparse.Namespace) -> int:
+    methods = ALL_METHODS if args.methods == "all" else [m for m in args.methods.split(",") if m]
+    policies = {"safe": args.policy_safe, "nosafe": args.policy_nosafe}
+    try:
+        settings = make_settings(methods, args.density, args.seed, policies)
+        log = TrialLog(args.out, settings)
+    except EvalError as exc:
+        print(f"pabal eval: error: {exc}", file=sys.stderr)
+        return 2
+    total = args.trials * len(methods)
+    done = len(pending_tasks(settings, args.trials, set())) - len(
+        pending_tasks(settings, args.trials, log.done())
+    )
+    interrupted = False
+    with EvalProgress(total, done) as progress:
+        try:
+            run_trials(settings, args.trials, args.workers, log, progress.advance)
+        except KeyboardInterrupt:
+            interrupted = True
+    md = write_report(args.out, settings, summaries(settings, log, args.trials))
+    print(md)
+    print(f"wrote {args.out / TABLE_FILE}, {args.out / RESULTS_FILE}, {args.out / TRIALS_FILE}")
+    if interrupted:
+        print("interrupted: the same command continues where this one stopped", file=sys.stderr)
+        return 130
+    return 0
+
+
+class EvalProgress:
+    """A rich bar on a terminal; a plain line every 30 s otherwise."""
+
+    def __init__(self, total: int, done: int) -> None:
+        self.total, self.done = total, done
+        self.console = Console(stderr=True)
+        self._bar = Progress(
+            TextColumn("[bold]trials"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=self.console,
+            disable=not self.console.is_terminal,
+        )
+        self._task = self._bar.add_task("trials", total=total, completed=done)
+        self._last = time.monotonic()
+
+    def __enter__(self) -> EvalProgress:
+        self._bar.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._bar.__exit__(None, None, None)
+
+    def advance(self) -> None:
+        self.done += 1
+        self._bar.update(self._task, completed=self.done)
+        if not self.console.is_terminal and time.monotonic() - self._last >= 30.0:
+            self._last = time.monotonic()
+            print(f"trials {self.done}/{self.total}", file=sys.stderr, flush=True)

@@ -1,0 +1,156 @@
+"""Trained policies as small files: the actor network only, plus how it was trained.
+
+A policy file is a `torch.save` of plain containers and one flat float32 tensor (it loads with
+`weights_only=True`): the architecture needed to rebuild `TanhGaussianPolicy`, the weights, and
+a `trained` record (run name, resolved config, updates, env steps, wall time, last evaluation).
+`export_policy` writes one from a run directory's latest checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pabal.algo.networks import ACTIVATIONS, TanhGaussianPolicy
+from pabal.builder import build_policy, make_env
+from pabal.checkpoint import CheckpointError, load_latest
+from pabal.config import ConfigError, load_config
+from pabal.monitor.summary import summarize
+from pabal.roles.policy_copy import load_policy
+
+FORMAT = 1
+
+
+class PolicyFileError(Exception):
+    """A policy file that is missing, unreadable or does not describe a policy; one line."""
+
+
+@dataclass(frozen=True)
+class PolicyFile:
+    """A loaded policy file: the network (CPU, eval mode) and its training record."""
+
+    path: Path
+    policy: TanhGaussianPolicy
+    trained: dict[str, Any]
+
+    def mean_action(self, obs: np.ndarray) -> np.ndarray:
+        """E[pi(a|s)]: the deterministic action of evaluation and online application."""
+        with torch.no_grad():
+            x = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
+            return self.policy.mean_action(x)[0].numpy().astype(np.float64)
+
+
+def export_policy(run_dir: Path, out: Path) -> Path:
+    """Write the policy of `run_dir`'s latest checkpoint to `out` (and `out`.json, readable)."""
+    try:
+        cfg = load_config(run_dir / "config.yaml")
+        state = load_latest(run_dir / "checkpoints")
+    except (ConfigError, CheckpointError) as exc:
+        raise PolicyFileError(f"{run_dir}: {exc}") from None
+    weights = state["owner"]["weights"]["policy"].float()
+    summary = summarize(run_dir)
+    env = make_env(cfg.env)  # only for its spaces: the merge env starts SUMO on reset
+    try:
+        policy = build_policy(cfg, env)
+    finally:
+        env.close()
+    final = summary.final_eval
+    trained = {
+        "run": cfg.run.name,
+        "env": cfg.env.id,
+        "env_kwargs": cfg.env.kwargs,
+        "mode": cfg.mode,
+        "topology": cfg.topology.model_dump(),
+        "seed": cfg.run.seed,
+        "updates": int(state["owner"]["version"]),
+        "env_steps": summary.env_steps,
+        "wall_time_s": summary.wall_time_s,
+        "sessions": summary.sessions,
+        "final_eval_score": None if final is None else final.score,
+        "final_outcomes": summary.final_outcomes,
+        "config_yaml": (run_dir / "config.yaml").read_text(),
+    }
+    if not load_policy(policy, weights.numpy()):
+        raise PolicyFileError(f"{run_dir}: the checkpoint's policy does not fit its config")
+    return save_policy(out, policy, trained)
+
+
+def save_policy(out: Path, policy: TanhGaussianPolicy, trained: dict[str, Any]) -> Path:
+    """Write `policy` and its JSON-able `trained` record to `out` (and a readable `out`.json)."""
+    first = policy.net[0]
+    blob = {
+        "format": FORMAT,
+        "obs_dim": first.in_features,
+        "low": (policy.bias - policy.scale).tolist(),
+        "high": (policy.bias + policy.scale).tolist(),
+        "layers": sum(isinstance(m, torch.nn.Linear) for m in policy.net) - 1,
+        "units": first.out_features,
+        "activation": _activation_name(policy),
+        "policy": torch.nn.utils.parameters_to_vector(policy.parameters()).detach().float(),
+        "trained": json.dumps(trained),
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(blob, out)
+    info = {k: v for k, v in trained.items() if k != "config_yaml"}
+    out.with_suffix(".json").write_text(json.dumps(info, indent=2) + "\n")
+    return out
+
+
+def _activation_name(policy: TanhGaussianPolicy) -> str:
+    act = type(policy.net[1])
+    return next(name for name, cls in ACTIVATIONS.items() if cls is act)
+
+
+def read_policy(path: str | Path) -> PolicyFile:
+    """Load a policy file written by `export_policy`."""
+    path = Path(path)
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+            raise PolicyFileError(f"{path}: not a PABAL policy file (format {FORMAT})")
+        policy = TanhGaussianPolicy(
+            int(blob["obs_dim"]),
+            torch.tensor(blob["low"], dtype=torch.float32),
+            torch.tensor(blob["high"], dtype=torch.float32),
+            layers=int(blob["layers"]),
+            units=int(blob["units"]),
+            activation=str(blob["activation"]),
+        )
+        trained = json.loads(blob["trained"])
+    except FileNotFoundError:
+        raise PolicyFileError(f"{path}: file not found") from None
+    except PolicyFileError:
+        raise
+    except Exception as exc:  # torch's unpickler raises many kinds on a foreign file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise PolicyFileError(f"{path}: cannot read a policy file ({first})") from None
+    if not load_policy(policy, blob["policy"].numpy()):
+        raise PolicyFileError(f"{path}: the weights do not fit the network it describes")
+    policy.eval()
+    return PolicyFile(path, policy, trained)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("run_dir", type=Path, help="run directory, e.g. runs/merge-2core-safe")
+    parser.add_argument("out", type=Path, help="policy file to write, e.g. policies/dsac-safe.pt")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        out = export_policy(args.run_dir, args.out)
+    except PolicyFileError as exc:
+        print(f"pabal export: error: {exc}", file=sys.stderr)
+        return 2
+    info = read_policy(out).trained
+    print(
+        f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) and {out.with_suffix('.json')}: "
+        f"run {info['run']}, {info['updates']} updates, {info['env_steps']} env steps"
+    )
+    return 0

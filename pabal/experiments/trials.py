@@ -1,0 +1,129 @@
+"""One trial: a fresh seeded scene, one driver, one episode, the figures Table 3 needs.
+
+A driver maps (observation, world) to the action it applies and says whether a shield changed
+it; the trial records the outcome, the distance, and comfort from the applied actions and the
+ego's heading (mean |jerk| of a_x, mean |yaw rate|).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+
+from pabal.env.merge_env import OnRampMergeEnv
+from pabal.experiments.gap_acceptance import GapAcceptanceController
+from pabal.experiments.policy_file import PolicyFile
+from pabal.shield import SafetyShield, Status
+from pabal.shield.world import World
+
+
+@dataclass(frozen=True)
+class Decision:
+    action: np.ndarray
+    intervened: bool = False
+    infeasible: bool = False
+
+
+class Driver(Protocol):
+    def reset(self) -> None: ...
+
+    def act(self, obs: np.ndarray, world: World) -> Decision: ...
+
+
+class PolicyDriver:
+    """A trained policy's mean action, through the shield when there is one (Algorithm 1)."""
+
+    def __init__(self, policy: PolicyFile, shield: SafetyShield | None) -> None:
+        self.policy, self.shield = policy, shield
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, world: World) -> Decision:
+        a_star = self.policy.mean_action(obs)
+        if self.shield is None:
+            return Decision(a_star)
+        result = self.shield.correct(world, a_star)
+        return Decision(
+            result.action,
+            intervened=result.status is not Status.UNCHANGED,
+            infeasible=result.status is Status.INFEASIBLE,
+        )
+
+
+class BaselineDriver:
+    """The rule-based gap-acceptance controller."""
+
+    def __init__(self, controller: GapAcceptanceController) -> None:
+        self.controller = controller
+
+    def reset(self) -> None:
+        self.controller.reset()
+
+    def act(self, obs: np.ndarray, world: World) -> Decision:
+        return Decision(self.controller.act(world))
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    method: str
+    seed: int
+    outcome: str
+    steps: int
+    sim_time: float
+    distance_m: float
+    mean_speed: float
+    mean_abs_jerk: float
+    mean_abs_yaw_rate: float
+    interventions: int
+    infeasible: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def run_trial(env: gym.Env, driver: Driver, method: str, seed: int) -> TrialResult:
+    """Drive one episode of `env` reset with `seed` (the same scene for every method)."""
+    base: OnRampMergeEnv = env.unwrapped
+    obs, info = env.reset(seed=seed)
+    driver.reset()
+    accels, headings = [], [float(info["ego_state"][2])]
+    interventions = infeasible = 0
+    done = False
+    while not done:
+        decision = driver.act(obs, base.world())
+        obs, _, terminated, truncated, info = env.step(decision.action.astype(np.float32))
+        accels.append(float(np.clip(decision.action[0], *_accel_bounds(env))))
+        headings.append(float(info["ego_state"][2]))
+        interventions += decision.intervened
+        infeasible += decision.infeasible
+        done = terminated or truncated
+    dt = base.params.dt
+    steps = len(accels)
+    return TrialResult(
+        method=method,
+        seed=seed,
+        outcome=info["outcome"],
+        steps=steps,
+        sim_time=round(steps * dt, 6),
+        distance_m=float(info["distance"]),
+        mean_speed=float(info["distance"]) / (steps * dt),
+        mean_abs_jerk=_mean_abs_rate(accels, dt),
+        mean_abs_yaw_rate=_mean_abs_rate(np.unwrap(headings).tolist(), dt),
+        interventions=interventions,
+        infeasible=infeasible,
+    )
+
+
+def _accel_bounds(env: gym.Env) -> tuple[float, float]:
+    return float(env.action_space.low[0]), float(env.action_space.high[0])
+
+
+def _mean_abs_rate(values: list[float], dt: float) -> float:
+    """Mean |d value / dt| over the episode; 0 when there is no change to measure."""
+    if len(values) < 2:
+        return 0.0
+    return float(np.mean(np.abs(np.diff(np.asarray(values))))) / dt

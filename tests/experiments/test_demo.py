@@ -1,0 +1,239 @@
+"""`pabal demo`: one shielded or unshielded merge, its snapshots, state plots and trace."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib.image
+import numpy as np
+import pytest
+
+import pabal.env
+from pabal.algo.networks import TanhGaussianPolicy
+from pabal.experiments import demo
+from pabal.experiments.demo import (
+    DEFAULT_LAM,
+    DEFAULT_POLICY,
+    UNSHIELDED,
+    DemoResult,
+    _env_kwargs,
+    add_arguments,
+    pick_frames,
+    run,
+    run_demo,
+)
+from pabal.experiments.policy_file import read_policy, save_policy
+from pabal.shield import (
+    ACTION_HIGH,
+    ACTION_LOW,
+    BicycleParams,
+    SafetyShield,
+    ShieldResult,
+    Status,
+    bicycle_step,
+)
+
+from . import helpers
+
+pytestmark = pytest.mark.sumo
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def policy_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return helpers.tiny_policy_file(tmp_path_factory.mktemp("policy") / "random.pt")
+
+
+@pytest.fixture(scope="module")
+def shielded(
+    policy_path: Path, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[DemoResult, list[ShieldResult]]:
+    """A sparse shielded episode of the random policy, with every result the shield returned.
+
+    This seed's episode (about 60 steps) has both unchanged and corrected steps."""
+    outputs: list[ShieldResult] = []
+    correct = SafetyShield.correct
+
+    def spy(self: SafetyShield, world: object, action: np.ndarray) -> ShieldResult:
+        outputs.append(correct(self, world, action))
+        return outputs[-1]
+
+    out = tmp_path_factory.mktemp("demo")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(SafetyShield, "correct", spy)
+        result = run_demo(read_policy(policy_path), density="sparse", seed=0, lam=0.5, out_dir=out)
+    return result, outputs
+
+
+def _parse(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="pabal demo")
+    add_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def _check_png(path: Path, min_width: int) -> None:
+    assert path.read_bytes()[:8] == PNG_MAGIC
+    assert path.stat().st_size > 20_000
+    image = matplotlib.image.imread(path)
+    assert image.shape[1] >= min_width
+    assert image[..., :3].std() > 0.05  # not a blank canvas
+
+
+def test_writes_the_pictures_and_the_trace(shielded: tuple[DemoResult, list[ShieldResult]]):
+    result, _ = shielded
+    assert result.snapshots_png.name == "demo-sparse-snapshots.png"
+    assert result.states_png.name == "demo-sparse-states.png"
+    _check_png(result.snapshots_png, 1000)
+    _check_png(result.states_png, 800)
+    data = json.loads(result.trace_json.read_text())
+    summary, trace = data["summary"], data["trace"]
+    assert result.trace_json.name == "demo-sparse.json"
+    assert len(trace) == summary["steps"] == result.steps == len(result.trace) > 10
+    t = np.array([s["t"] for s in trace])
+    assert t[0] == 0.0
+    np.testing.assert_allclose(np.diff(t), 0.1, atol=1e-9)
+    assert summary["sim_time"] == pytest.approx(result.steps * 0.1)
+    assert summary["outcome"] == result.outcome != "running"
+    assert summary["lam"] == 0.5 and summary["shield"] is True
+    assert summary["interventions"] == sum(s["intervened"] for s in trace) == result.interventions
+    assert summary["infeasible"] == sum(s["status"] == "infeasible" for s in trace)
+
+
+def test_applied_action_is_the_shields_output(shielded: tuple[DemoResult, list[ShieldResult]]):
+    result, outputs = shielded
+    assert len(outputs) == result.steps
+    for step, out in zip(result.trace, outputs, strict=True):
+        assert step.applied == tuple(out.action.tolist())
+        assert step.status == out.status.value
+    applied = np.array([s.applied for s in result.trace])
+    assert np.all(applied >= ACTION_LOW) and np.all(applied <= ACTION_HIGH)  # the env's clip box
+    changed = [s for s in result.trace if s.intervened]
+    assert 0 < result.interventions == len(changed) < result.steps
+    assert all(s.applied != s.proposed for s in changed)
+    assert all(s.applied == s.proposed for s in result.trace if s.status == Status.UNCHANGED.value)
+
+
+def test_the_env_drove_the_recorded_actions(shielded: tuple[DemoResult, list[ShieldResult]]):
+    """Each recorded state follows from the previous one and its applied action."""
+    result, _ = shielded
+    states = [np.array([s.x, s.y, s.heading, s.speed]) for s in result.trace]
+    states.append(np.array(result.final_state))
+    for k, step in enumerate(result.trace):
+        predicted = bicycle_step(states[k], np.array(step.applied), BicycleParams())
+        np.testing.assert_allclose(predicted, states[k + 1], atol=1e-9)
+
+
+def test_no_shield_records_no_interventions(policy_path: Path, tmp_path: Path):
+    result = run_demo(read_policy(policy_path), density="dense", seed=1, lam=None, out_dir=tmp_path)
+    assert result.interventions == result.infeasible == 0
+    assert {s.status for s in result.trace} == {UNSHIELDED}
+    for step in result.trace:
+        assert step.applied == tuple(np.clip(step.proposed, ACTION_LOW, ACTION_HIGH).tolist())
+    summary = json.loads((tmp_path / "demo-dense.json").read_text())["summary"]
+    assert summary["shield"] is False and summary["lam"] is None
+    assert summary["interventions"] == 0
+    _check_png(tmp_path / "demo-dense-snapshots.png", 1000)
+    _check_png(tmp_path / "demo-dense-states.png", 800)
+
+
+def test_cli_runs_and_prints_one_summary_line(
+    policy_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+):
+    out = tmp_path / "demo"
+    args = _parse(["--policy", str(policy_path), "--density", "sparse", "--no-shield"])
+    args.out = out
+    assert run(args) == 0
+    printed = capsys.readouterr().out.strip().splitlines()
+    assert len(printed) == 1
+    assert "no shield" in printed[0] and str(out / "demo-sparse.json") in printed[0]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "demo-sparse-snapshots.png",
+        "demo-sparse-states.png",
+        "demo-sparse.json",
+    ]
+
+
+@pytest.mark.parametrize("content", [None, b"not a policy", "wrong_obs_dim"])
+def test_cli_rejects_a_bad_policy_file_in_one_line(
+    content: bytes | str | None, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+):
+    path = tmp_path / "policy.pt"
+    if content == "wrong_obs_dim":
+        policy = TanhGaussianPolicy(
+            3, helpers.LOW, helpers.HIGH, layers=1, units=8, activation="gelu"
+        )
+        save_policy(path, policy, {"run": "pendulum"})
+    elif content is not None:
+        path.write_bytes(content)
+    args = _parse(["--policy", str(path), "--density", "sparse"])
+    args.out = tmp_path / "demo"
+    assert run(args) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("pabal demo: error: ")
+    assert str(path) in err[0]
+    assert captured.out == ""
+    assert not args.out.exists()
+
+
+def test_cli_reports_a_sumo_failure_in_one_line(
+    policy_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+):
+    def fail(*args: object, **kwargs: object) -> None:
+        raise pabal.env.SumoError("SUMO failed during step 3: boom")
+
+    monkeypatch.setattr(demo, "run_demo", fail)
+    assert run(_parse(["--policy", str(policy_path), "--density", "dense"])) == 1
+    assert capsys.readouterr().err == "pabal demo: error: SUMO failed during step 3: boom\n"
+
+
+def test_cli_defaults():
+    args = _parse(["--density", "dense"])
+    assert args.policy == DEFAULT_POLICY == Path("policies/dsac-safe.pt")
+    assert (args.seed, args.lam, args.no_shield, args.out) == (0, DEFAULT_LAM, False, Path("demo"))
+    assert _parse(["--density", "sparse", "--lam", "1"]).lam == 1.0
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--density", "sparse", "--lam", "0"],
+        ["--density", "sparse", "--lam", "1.5"],
+        ["--density", "sparse", "--lam", "-0.5"],
+        ["--density", "sparse", "--lam", "nan"],
+        ["--density", "sparse", "--lam", "half"],
+        ["--density", "foo"],
+        ["--density", "medium"],
+        [],
+        ["--density", "sparse", "--lam", "0.9", "--no-shield"],
+    ],
+)
+def test_argparse_rejects(argv: list[str], capsys: pytest.CaptureFixture[str]):
+    with pytest.raises(SystemExit) as exc:
+        _parse(argv)
+    assert exc.value.code == 2
+    assert "error:" in capsys.readouterr().err
+
+
+def test_pick_frames_spreads_over_the_episode():
+    frames = [(float(t), np.zeros((1, 1, 3))) for t in range(13)]
+    assert [t for t, _ in pick_frames(frames, 6)] == [0.0, 2.0, 5.0, 7.0, 10.0, 12.0]
+    short = [(0.0, np.zeros((1, 1, 3))), (0.6, np.ones((1, 1, 3)))]
+    assert [t for t, _ in pick_frames(short, 6)] == [0.0, 0.6]
+
+
+def test_env_as_trained_at_the_demos_density():
+    trained = {
+        "env": pabal.env.ENV_ID,
+        "env_kwargs": {"density": "medium", "lane_rates": [0.1] * 3, "lateral_resolution": None},
+    }
+    assert _env_kwargs(trained, "dense") == {
+        "lateral_resolution": None,
+        "density": "dense",
+        "render_mode": "rgb_array",
+    }
+    other = {"env": "Pendulum-v1", "env_kwargs": {"g": 9.81}}
+    assert _env_kwargs(other, "sparse") == {"density": "sparse", "render_mode": "rgb_array"}
+    assert _env_kwargs({}, "sparse") == {"density": "sparse", "render_mode": "rgb_array"}

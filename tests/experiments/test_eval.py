@@ -1,0 +1,119 @@
+"""`pabal eval` on the real merge env: trials per method, the log that makes it resumable,
+the report, and clear errors on bad input."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pabal.cli.pabal import main
+from pabal.experiments import evaluate
+from pabal.experiments.evaluate import EvalError, TrialLog, make_settings, run_trials
+
+from .helpers import tiny_policy_file
+
+pytestmark = pytest.mark.timeout(240)
+
+
+@pytest.fixture
+def policies(tmp_path):
+    return {
+        "safe": tiny_policy_file(tmp_path / "safe.pt", seed=0),
+        "nosafe": tiny_policy_file(tmp_path / "nosafe.pt", seed=1),
+    }
+
+
+def lines(path):
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_trials_are_logged_and_an_evaluation_continues(tmp_path, policies):
+    methods = ["sdsac-0.5", "dsac-safe", "gap-acceptance"]
+    settings = make_settings(methods, "sparse", 7, policies)
+    log = TrialLog(tmp_path / "out", settings)
+    run_trials(settings, 2, 1, log)
+    first = lines(tmp_path / "out" / "trials.jsonl")
+    assert sorted((r["method"], r["seed"]) for r in first) == sorted(
+        (m, s) for m in methods for s in (7, 8)
+    )
+    for r in first:
+        assert r["outcome"] in {"success", "collision", "off_road", "accel_lane_end", "timeout"}
+        assert 1 <= r["steps"] <= 300 and r["distance_m"] > 0
+        if r["method"] != "sdsac-0.5":
+            assert r["interventions"] == 0
+    # The same command again runs nothing; with more trials it runs only the new scenes.
+    again = TrialLog(tmp_path / "out", settings)
+    run_trials(settings, 2, 1, again)
+    assert len(lines(tmp_path / "out" / "trials.jsonl")) == 6
+    run_trials(settings, 3, 1, again)
+    seeds = [r["seed"] for r in lines(tmp_path / "out" / "trials.jsonl")]
+    assert sorted(seeds) == [7] * 3 + [8] * 3 + [9] * 3
+
+
+def test_the_same_scene_for_every_method(tmp_path, policies):
+    """dsac-safe and dsac-nosafe on one policy file: identical trials, scene by scene."""
+    same = {"safe": policies["safe"], "nosafe": policies["safe"]}
+    settings = make_settings(["dsac-safe", "dsac-nosafe"], "medium", 0, same)
+    log = TrialLog(tmp_path / "out", settings)
+    run_trials(settings, 2, 1, log)
+    by = {(r.method, r.seed): r for r in log.results}
+    for seed in (0, 1):
+        a, b = by["dsac-safe", seed].to_dict(), by["dsac-nosafe", seed].to_dict()
+        a.pop("method"), b.pop("method")
+        assert a == b
+
+
+def test_another_evaluation_in_the_same_directory_is_refused(tmp_path, policies):
+    TrialLog(tmp_path / "out", make_settings(["gap-acceptance"], "sparse", 0, policies))
+    with pytest.raises(EvalError, match="density"):
+        TrialLog(tmp_path / "out", make_settings(["gap-acceptance"], "dense", 0, policies))
+
+
+def test_cli_runs_workers_and_writes_the_report(tmp_path, policies, capsys):
+    out = tmp_path / "eval"
+    argv = ["eval", "--trials", "2", "--workers", "2", "--density", "sparse", "--out", str(out)]
+    argv += ["--methods", "sdsac-0.1,dsac-nosafe,gap-acceptance"]
+    argv += ["--policy-safe", str(policies["safe"]), "--policy-nosafe", str(policies["nosafe"])]
+    assert main(argv) == 0
+    table = (out / "table.md").read_text()
+    assert "SDSAC, λ = 0.1" in table and "92.82 / 0.11 (3.1) / 7.07" in table
+    report = json.loads((out / "results.json").read_text())
+    assert [m["method"] for m in report["methods"]] == [
+        "sdsac-0.1",
+        "dsac-nosafe",
+        "gap-acceptance",
+    ]
+    assert all(m["trials"] == 2 for m in report["methods"])
+    assert report["settings"]["policy_sha256"].keys() == {"safe", "nosafe"}
+    assert "table.md" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--methods", "dsac-fast"], "unknown method 'dsac-fast'"),
+        (
+            ["--methods", "sdsac-0.5", "--policy-safe", "missing.pt"],
+            "missing.pt: policy file not found",
+        ),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
+    assert main(["eval", "--out", str(tmp_path / "e"), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("argv", [["--trials", "0"], ["--density", "rush-hour"]])
+def test_bad_arguments_are_argparse_errors(argv):
+    with pytest.raises(SystemExit) as exc:
+        main(["eval", *argv])
+    assert exc.value.code == 2
+
+
+def test_all_methods_by_default():
+    assert evaluate.ALL_METHODS == [
+        "sdsac-0.1", "sdsac-0.3", "sdsac-0.5", "sdsac-0.9", "dsac-safe", "dsac-nosafe",
+        "gap-acceptance",
+    ]  # fmt: skip

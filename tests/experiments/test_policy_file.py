@@ -1,0 +1,88 @@
+"""Policy files: the actor alone, loaded without running pickled code, with its record."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from pabal.cli.pabal import main
+from pabal.experiments.policy_file import PolicyFileError, read_policy
+from pabal.rundir import RunDir
+from pabal.single import SingleProcessTrainer
+
+from .helpers import tiny_policy, tiny_policy_file
+
+
+def test_round_trip_keeps_the_mean_action(tmp_path):
+    path = tiny_policy_file(tmp_path / "p.pt")
+    loaded = read_policy(path)
+    obs = np.random.default_rng(0).normal(size=56).astype(np.float32)
+    with torch.no_grad():
+        want = tiny_policy().mean_action(torch.from_numpy(obs)[None])[0].numpy()
+    np.testing.assert_allclose(loaded.mean_action(obs), want, rtol=1e-6)
+    assert loaded.trained == {"run": "tiny-0", "updates": 0}
+    assert (tmp_path / "p.json").exists()
+
+
+@pytest.mark.parametrize(
+    "content, why",
+    [
+        (b"not a policy", "cannot read"),
+        (pickle.dumps({"format": 1, "obs": print}, protocol=2), "cannot read"),
+    ],
+)
+def test_foreign_files_are_refused(tmp_path, content, why):
+    path = tmp_path / "bad.pt"
+    path.write_bytes(content)
+    with pytest.raises(PolicyFileError, match=why):
+        read_policy(path)
+
+
+def test_wrong_weights_are_refused(tmp_path):
+    path = tiny_policy_file(tmp_path / "p.pt")
+    blob = torch.load(path, weights_only=True)
+    blob["policy"] = blob["policy"][:-1]
+    torch.save(blob, path)
+    with pytest.raises(PolicyFileError, match="do not fit"):
+        read_policy(path)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(PolicyFileError, match="not found"):
+        read_policy(tmp_path / "none.pt")
+
+
+def test_export_from_a_run_directory(tiny, tmp_path, capsys):
+    cfg = tiny()
+    run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=False)
+    run_dir.save_config(cfg)
+    trainer = SingleProcessTrainer(cfg, run_dir, resume=False)
+    summary = trainer.run()
+    trainer.close()
+    out = tmp_path / "policy.pt"
+    assert main(["export", str(cfg.run.dir / cfg.run.name), str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    loaded = read_policy(out)
+    want = trainer.model.flat["policy"].data.detach()
+    got = torch.nn.utils.parameters_to_vector(loaded.policy.parameters())
+    assert torch.equal(got, want)
+    assert loaded.trained["updates"] == summary.updates
+    assert loaded.trained["env"] == "Pendulum-v1"
+    assert "budget" in loaded.trained["config_yaml"]
+
+
+def test_export_without_checkpoint_is_a_clear_error(tmp_path, capsys):
+    (tmp_path / "run").mkdir()
+    assert main(["export", str(tmp_path / "run"), str(tmp_path / "p.pt")]) == 2
+    assert "error" in capsys.readouterr().err
+
+
+def test_errors_are_one_line(tmp_path):
+    path = tmp_path / "pickled.pt"
+    path.write_bytes(pickle.dumps({"format": 1, "obs": print}, protocol=2))
+    with pytest.raises(PolicyFileError) as exc:
+        read_policy(path)
+    assert len(str(exc.value).splitlines()) == 1
