@@ -46,12 +46,13 @@ def draw(
     y_low = min(g.ramp_start[1], g.accel_right_y) - 3.0
     extent_x, extent_y = g.main_length, 3.0 - y_low
     dpi = 100
-    fig = Figure(figsize=(width_px / dpi, width_px * extent_y / extent_x / dpi), dpi=dpi)
+    fig = Figure(
+        figsize=(width_px / dpi, width_px * extent_y / extent_x / dpi), dpi=dpi, facecolor=_GRASS
+    )  # the figure's face: set_axis_off() hides the axes' own background
     canvas = FigureCanvasAgg(fig)
     ax = fig.add_axes((0, 0, 1, 1))
     ax.set_xlim(0, extent_x)
     ax.set_ylim(y_low, 3.0)
-    ax.set_facecolor(_GRASS)
     ax.set_axis_off()
     for poly in _road_polygons(g):
         ax.add_patch(Polygon(poly, closed=True, color=_ROAD, lw=0))
@@ -64,6 +65,6 @@ def draw(
     ego_box = box_corners(ego[0], ego[1], ego[2], *ego_dims)
     ax.add_patch(Polygon(ego_box, closed=True, color=EGO_COLOR, lw=0))
     if caption:
-        ax.text(2.0, y_low + 1.0, caption, color="white", fontsize=9)
+        ax.text(2.0, y_low + 1.0, caption, color="black", fontsize=9)
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()

@@ -287,6 +287,8 @@ def test_rgb_array_render():
         assert frame.shape[1] == 1280
         ego = np.all(np.abs(frame.astype(int) - [140, 0, 191]) < 12, axis=-1)
         assert ego.sum() > 20
+        grass = np.all(np.abs(frame.astype(int) - [140, 178, 115]) < 6, axis=-1)
+        assert grass.mean() > 0.3  # the off-road area, which an axis-less figure would leave white
     finally:
         e.close()
 
