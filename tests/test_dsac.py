@@ -185,3 +185,18 @@ def test_bf16_gradients_close_to_fp32():
     g16 = compute_gradients(make_model(precision="bf16"), batch, torch.Generator().manual_seed(0))
     cos = torch.nn.functional.cosine_similarity(g32.critic, g16.critic, dim=0)
     assert cos > 0.95
+
+
+def test_wire_tensor_views_read_only_arrays_quietly():
+    import warnings
+
+    import numpy as np
+
+    from pabal.algo.flat import wire_tensor
+
+    a = np.frombuffer(np.arange(4, dtype=np.float32).tobytes(), dtype=np.float32)
+    assert not a.flags.writeable
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        t = wire_tensor(a)
+    assert t.tolist() == [0.0, 1.0, 2.0, 3.0]

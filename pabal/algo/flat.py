@@ -6,6 +6,9 @@ wire), Adam runs as one fused kernel, and the polyak update is one `lerp_`.
 
 from __future__ import annotations
 
+import warnings
+
+import numpy as np
 import torch
 from torch import nn
 
@@ -48,3 +51,11 @@ class FlatParams:
 
 def _params_of(m: nn.Module | nn.Parameter) -> list[nn.Parameter]:
     return [m] if isinstance(m, nn.Parameter) else list(m.parameters())
+
+
+def wire_tensor(a: np.ndarray) -> torch.Tensor:
+    """A tensor on a decoded message's array without a copy. Such arrays are read-only views of
+    the message bytes, which torch warns about; every caller only reads from them."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+        return torch.from_numpy(a)

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from pabal.algo.dsac import DSACModel, compute_gradients
+from pabal.algo.flat import wire_tensor
 from pabal.messages import Batch, BatchReply, BatchRequest, GradientMessage, WeightsMessage
 from pabal.transport.base import Channel, Transport
 
@@ -56,7 +57,7 @@ class LearnerRole:
             return
         latest = received[-1]
         if (latest.incarnation, latest.version) > (self.model.incarnation, self.model.version):
-            groups = {g: torch.from_numpy(v) for g, v in latest.groups.items()}
+            groups = {g: wire_tensor(v) for g, v in latest.groups.items()}
             try:
                 self.model.load_weights(groups, latest.version, latest.incarnation)
             except (KeyError, ValueError):

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from pabal.algo.dsac import DSACModel, DSACOptimizer, Gradients
+from pabal.algo.flat import wire_tensor
 from pabal.messages import GradientMessage, WeightsMessage
 from pabal.transport.base import Channel, Transport
 
@@ -111,7 +112,7 @@ class ParameterOwnerRole:
 
 def _to_gradients(msg: GradientMessage, device: torch.device) -> Gradients:
     def dev(a: np.ndarray | None) -> torch.Tensor | None:
-        return None if a is None else torch.from_numpy(a).to(device)
+        return None if a is None else wire_tensor(a).to(device)
 
     return Gradients(
         version=msg.version,
