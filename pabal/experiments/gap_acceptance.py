@@ -154,9 +154,11 @@ class GapAcceptanceController:
     Lateral: pure pursuit on the kinematic bicycle, along the ramp's centreline and then the
     acceleration lane's centre; while merging, along mainline lane 1's centre, which also
     straightens the ego to within the success heading. Longitudinal: IDM towards
-    `target_speed` behind the leader in the ego's lane (and, while merging, in lane 1), capped
-    before a merge by a braking profile that stops the ego short of the acceleration lane's end,
-    since stopping there (a timeout) is the conservative way out.
+    `target_speed` behind the leader in the ego's lane and the one in lane 1 (the ego does not
+    pass lane 1's traffic on the right, so it drops in behind a car beside it rather than
+    racing it to the lane's end), capped before a merge by a braking profile that stops the ego
+    short of the acceleration lane's end: stopping there (a timeout) is the conservative way
+    out.
 
     A merge starts once the ego's rear is past the junction, there is room left to finish it
     (`merge_time` of travel plus `merge_room`) and both gaps in lane 1 are acceptable (see
@@ -182,7 +184,7 @@ class GapAcceptanceController:
         state = np.asarray(world.ego_state, dtype=np.float64)
         delta = pure_pursuit(state, self._target(state), world.params)
         action = np.array([self._accel(world), delta])
-        return np.clip(np.nan_to_num(action), ACTION_LOW, ACTION_HIGH)
+        return np.clip(action, ACTION_LOW, ACTION_HIGH)
 
     def _decide(self, world: World) -> None:
         g, p = self.geometry, self.params
