@@ -83,7 +83,8 @@ def export_policy(run_dir: Path, out: Path) -> Path:
 
 
 def save_policy(out: Path, policy: TanhGaussianPolicy, trained: dict[str, Any]) -> Path:
-    """Write `policy` and its JSON-able `trained` record to `out` (and a readable `out`.json)."""
+    """Write `policy` and its JSON-able `trained` record to `out`, with readable copies beside
+    it: the record as `<stem>.json` and the training config as `<stem>.config.yaml`."""
     first = policy.net[0]
     blob = {
         "format": FORMAT,
@@ -100,6 +101,8 @@ def save_policy(out: Path, policy: TanhGaussianPolicy, trained: dict[str, Any]) 
     torch.save(blob, out)
     info = {k: v for k, v in trained.items() if k != "config_yaml"}
     out.with_suffix(".json").write_text(json.dumps(info, indent=2) + "\n")
+    if "config_yaml" in trained:
+        out.with_suffix(".config.yaml").write_text(trained["config_yaml"])
     return out
 
 

@@ -72,6 +72,8 @@ def test_export_from_a_run_directory(tiny, tmp_path, capsys):
     assert loaded.trained["updates"] == summary.updates
     assert loaded.trained["env"] == "Pendulum-v1"
     assert "budget" in loaded.trained["config_yaml"]
+    beside = tmp_path / "policy.config.yaml"
+    assert beside.read_text() == (cfg.run.dir / cfg.run.name / "config.yaml").read_text()
 
 
 def test_export_without_checkpoint_is_a_clear_error(tmp_path, capsys):
