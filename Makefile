@@ -2,7 +2,8 @@
 #   make run    train on the default config (see README)
 #   make test   run the test suite
 #   make curves training curves: 5 seeds x (with, without r_safe) on configs/merge-2core.yaml
-#               with CURVE_UPDATES updates each, then docs/img/training-curves.png
+#               with CURVE_UPDATES updates each (evaluated every CURVE_EVAL_INTERVAL), then
+#               docs/img/training-curves.png
 #               (make -j2 curves runs two at a time)
 VENV ?= .venv
 PYTHON ?= python3
@@ -11,7 +12,8 @@ STAMP := $(VENV)/.installed-stamp
 RUN_NAME ?= cluster-$(shell date +%Y%m%d-%H%M%S)
 
 CURVE_SEEDS ?= 0 1 2 3 4
-CURVE_UPDATES ?= 20000
+CURVE_UPDATES ?= 10000
+CURVE_EVAL_INTERVAL ?= 2000
 CURVE_RUNS := $(foreach s,$(CURVE_SEEDS),curve-safe-$(s) curve-nosafe-$(s))
 
 .PHONY: run test lint bench curves
@@ -48,6 +50,6 @@ runs/.done/curve-%: $(STAMP)
 	resume=$$([ -f runs/$$name/config.yaml ] && echo --resume || true); \
 	$(VENV)/bin/pabal-launch configs/merge-2core.yaml $$resume --set run.name=$$name \
 		--set run.seed=$$seed --set env.kwargs.safety_reward=$$safe \
-		--set budget.updates=$(CURVE_UPDATES) --set eval.interval_updates=2500 \
+		--set budget.updates=$(CURVE_UPDATES) --set eval.interval_updates=$(CURVE_EVAL_INTERVAL) \
 		--set "cluster.listen=[\"tcp/127.0.0.1:$$port\"]" --set run.progress=false
 	touch $@
