@@ -232,6 +232,18 @@ def last_values(rows: Sequence[Row], wanted: Callable[[str], bool]) -> dict[str,
     return out
 
 
+def final_outcome_rates(rows: Sequence[Row], final: EvalPoint | None) -> dict[str, float]:
+    """The outcome rates of the final evaluation alone: an outcome that did not occur in it has
+    no row there, and an older evaluation's value for it would be stale."""
+    if final is None:
+        return {}
+    return {
+        _outcome(r.name): r.value
+        for r in rows
+        if _is_outcome_rate(r.name) and (r.updates, r.env_steps) == (final.updates, final.env_steps)
+    }
+
+
 def _is_loss(name: str) -> bool:
     kind, _, channel = name.partition("/")
     if kind == "gaps":
@@ -261,7 +273,7 @@ def summarize(run_dir: Path) -> RunSummary:
     wall = sum((s[-1].when - s[0].when).total_seconds() for s in sessions) if sessions else None
     if wall is None and rows:
         wall = rows[-1].time
-    final_rates = {_outcome(n): v for n, v in last_values(rows, _is_outcome_rate).items()}
+    final_rates = final_outcome_rates(rows, evals[-1] if evals else None)
     return RunSummary(
         name=run_dir.name if cfg is None else cfg.run.name,
         path=str(run_dir),

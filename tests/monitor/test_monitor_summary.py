@@ -83,6 +83,7 @@ def test_cluster_log_restarts_outcomes_and_resumed_clock(tmp_path):
         (1.0, 100, 10, "eval/score", -50.0),
         (1.0, 100, 10, "eval/return_mean", -60.0),
         (1.0, 100, 10, "eval/success_rate", 0.2),
+        (1.0, 100, 10, "eval/off_road_rate", 0.8),  # not in the final evaluation: not final
         (4.0, 400, 40, "learner/critic_loss", 1.5),
         (4.0, 400, 40, "dropped/gradients", 3.0),
         (4.0, 400, 40, "gaps/weights", 99.0),

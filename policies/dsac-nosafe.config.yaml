@@ -1,0 +1,89 @@
+mode: cluster
+run:
+  name: merge-2core-nosafe
+  dir: runs
+  seed: 0
+  device: auto
+  threads: 1
+  checkpoint_interval_updates: 5000
+  log_interval_updates: 1000
+  keep_checkpoints: 3
+  progress: false
+env:
+  id: pabal/OnRampMerge-v0
+  kwargs:
+    density: medium
+    safety_reward: false
+  eval_kwargs:
+    backend: traci
+  max_episode_steps: 1000
+algo:
+  name: dsac
+  hidden_layers: 5
+  hidden_units: 256
+  activation: gelu
+  adam_betas:
+  - 0.9
+  - 0.999
+  actor_lr:
+    start: 0.0003
+    end: 0.0003
+  critic_lr:
+    start: 0.0003
+    end: 0.0003
+  alpha_lr:
+    start: 0.0003
+    end: 0.0003
+  gamma: 0.99
+  tau: 0.005
+  delay: 2
+  reward_scale: 5.0
+  batch_size: 256
+  td_bound: 10.0
+  init_alpha: 1.0
+  target_entropy: null
+  min_std: 0.1
+  precision: bf16
+buffer:
+  capacity: 1000000
+  min_fill: 5000
+  warmup_steps: 5000
+  warmup_actions: policy
+  samples_per_insert: 256.0
+  ratio_tolerance: 25600.0
+actor:
+  chunk_size: 32
+learner:
+  gradients_per_version: 4
+owner:
+  publish_interval: 4
+  max_staleness: 32
+topology:
+  actors: 1
+  buffers: 1
+  learners: 1
+eval:
+  interval_updates: 5000
+  episodes: 5
+  best_of: 3
+budget:
+  updates: 60000
+  env_steps: null
+cluster:
+  nodes:
+  - name: local
+    roles:
+    - owner
+    - evaluator
+    - buffer:*
+    - learner:*
+    - actor:*
+  router_node: null
+  listen:
+  - tcp/127.0.0.1:7462
+  connect: null
+  tls: null
+  max_restarts: 5
+  restart_backoff_s: 1.0
+  heartbeat_timeout_s: 5.0
+  shutdown_timeout_s: 30.0
