@@ -8,10 +8,15 @@ links and stays inside the three namespaces. There is one cluster file; each nod
 `pabal-launch FILE --node NAME` in its own namespace with its own run directory, as separate
 hosts would. A probe in namespace A reads the heartbeats and the actors' transition messages.
 
-Needs root and iproute2. Prints what the run showed; exits 0 when weights advanced and
-transitions from both actor namespaces reached the buffer, 1 when not, 77 when it cannot run.
+With --tls every process and the router authenticate one another with certificates from
+deploy/make-certs.sh over tls/ endpoints, and a fourth namespace (10.213.0.4) holds a stranger
+that tries to join with a certificate from another CA, with none, and without TLS.
 
-    sudo .venv/bin/python bench/netns_demo.py [--updates 300] [--out runs/netns-demo]
+Needs root and iproute2 (and openssl for --tls). Prints what the run showed; exits 0 when
+weights advanced, transitions from both actor namespaces reached the buffer and no stranger got
+in, 1 when not, 77 when it cannot run.
+
+    sudo .venv/bin/python bench/netns_demo.py [--updates 300] [--tls] [--out runs/netns-demo]
 """
 
 from __future__ import annotations
@@ -40,10 +45,17 @@ NODES = (LEADER, *ACTOR_NODES)  # namespace i runs NODES[i]
 RUN_NAME = "netns"
 EXIT_CANNOT_RUN = 77
 PROBE_INTERVAL_S = 0.5
+# Each way in is given this long (a member's certificate, longer: it gets in at once).
+REFUSAL_TIMEOUT_MS, MEMBER_TIMEOUT_MS = 1500, 10_000
+# How the stranger tries to join (each must be refused), then with a member's certificate (let
+# in), which shows that the router was listening all along.
+JOIN_ATTEMPTS = ("a certificate from another CA", "no certificate", "no TLS", "our certificate")
+MEMBER = JOIN_ATTEMPTS[-1]
+MAKE_CERTS = Path(__file__).resolve().parents[1] / "deploy" / "make-certs.sh"
 
 
 class NetnsUnavailable(Exception):
-    """This machine cannot create network namespaces here (no root, no iproute2, no kernel)."""
+    """This machine cannot run the demo (no root, iproute2, kernel support, or for TLS openssl)."""
 
 
 def _ip(*args: str) -> None:
@@ -55,10 +67,11 @@ def _ip(*args: str) -> None:
 
 
 class Namespaces:
-    """Three fresh namespaces: a bridge in the first, a veth pair from it to each other one."""
+    """Fresh namespaces (three unless told): a bridge in the first, a veth pair from it to each
+    other one."""
 
-    def __init__(self, tag: str) -> None:
-        self.names = [f"pabal-{tag}-{x}" for x in "abc"]
+    def __init__(self, tag: str, count: int = 3) -> None:
+        self.names = [f"pabal-{tag}-{chr(ord('a') + i)}" for i in range(count)]
         self.created: list[str] = []
 
     def address(self, i: int) -> str:
@@ -123,9 +136,27 @@ class Namespaces:
         self.created = []
 
 
-def cluster_config(updates: int) -> dict[str, Any]:
-    """Pendulum with tiny networks: 1 buffer and 1 learner on the leader, 1 actor per other node."""
-    endpoint = f"tcp/{SUBNET}.1:{PORT}"
+def tls_files(certs: Path) -> dict[str, str]:
+    """The `cluster.tls` section for a directory written by deploy/make-certs.sh."""
+    return {
+        "ca": str(certs / "ca.pem"),
+        "cert": str(certs / "node.pem"),
+        "key": str(certs / "node.key"),
+    }
+
+
+def make_certs(out: Path) -> Path:
+    """A CA and a node certificate valid for the leader's address, in `out`."""
+    if shutil.which("openssl") is None:
+        raise NetnsUnavailable("--tls needs openssl to make certificates")
+    subprocess.run([str(MAKE_CERTS), str(out), f"{SUBNET}.1"], check=True, capture_output=True)
+    return out
+
+
+def cluster_config(updates: int, tls: Path | None = None) -> dict[str, Any]:
+    """Pendulum with tiny networks: 1 buffer and 1 learner on the leader, 1 actor per other node;
+    over mutual TLS with the certificates in `tls`, when given."""
+    endpoint = f"{'tls' if tls else 'tcp'}/{SUBNET}.1:{PORT}"
     return {
         "mode": "cluster",
         "run": {
@@ -159,6 +190,7 @@ def cluster_config(updates: int) -> dict[str, Any]:
             "connect": [endpoint],
             "restart_backoff_s": 0.5,
             "shutdown_timeout_s": 20,
+            **({"tls": tls_files(tls)} if tls else {}),
         },
     }
 
@@ -174,6 +206,9 @@ class Report:
     placed: dict[str, str | None] = field(default_factory=dict)
     checkpoint_version: int | None = None
     seconds: float = 0.0
+    tls: bool = False
+    # With TLS: each way a stranger tried to join -> "joined" or why it was refused.
+    strangers: dict[str, str] = field(default_factory=dict)
 
     def series(self, proc: str, counter: str) -> list[float]:
         return [
@@ -225,6 +260,23 @@ class Report:
                 found.append(f"no transitions from actor {actor} while the buffer listened")
         if self.checkpoint_version is None or self.checkpoint_version < updates:
             found.append(f"final checkpoint at version {self.checkpoint_version}, not {updates}")
+        return found + self._stranger_problems()
+
+    def _stranger_problems(self) -> list[str]:
+        if not self.tls:
+            return []
+        found = [
+            f"a stranger with {how}: {outcome}"
+            for how, outcome in self.strangers.items()
+            if (outcome == "joined") != (how == MEMBER)
+        ]
+        if len(self.strangers) < len(JOIN_ATTEMPTS):
+            found.append(f"only {len(self.strangers)} of the stranger's attempts reported")
+        beats = self.snapshots[-1]["beats"] if self.snapshots else {}
+        for proc, beat in beats.items():  # a stranger's message that got in would count here
+            rejected = sum(v for k, v in beat["counters"].items() if k.startswith("rejected/"))
+            if rejected:
+                found.append(f"{proc} rejected {rejected:.0f} messages")
         return found
 
     def summary(self) -> str:
@@ -247,6 +299,7 @@ class Report:
                 f"{self.final(proc, 'weight_version'):,}, transitions on the wire "
                 f"{sent.get(str(i), 0):,} ({delivered.get(str(i), 0):,} while the buffer listened)"
             )
+        lines += [f"stranger with {how}: {outcome}" for how, outcome in self.strangers.items()]
         lines.append(f"exit codes: {self.exit_codes}")
         return "\n".join(lines)
 
@@ -262,31 +315,41 @@ def _start_node(ns: Namespaces, i: int, config: Path, out: Path) -> subprocess.P
         )
 
 
-def run_demo(out: Path, updates: int = 300, timeout_s: float = 120.0, tag: str = "") -> Report:
-    """Create the namespaces, run the cluster to its budget, probe it, and clean up.
+def _start_stranger(ns: Namespaces, certs: Path, rogue: Path) -> subprocess.Popen:
+    """The stranger, in the last namespace, which no node of the cluster uses."""
+    argv = [sys.executable, str(Path(__file__).resolve()), "stranger"]
+    argv += ["--address", f"{ns.address(0)}:{PORT}", "--certs", str(certs), "--rogue", str(rogue)]
+    return subprocess.Popen(
+        ns.exec_argv(len(ns.names) - 1, argv), stdout=subprocess.PIPE, text=True
+    )
+
+
+def run_demo(
+    out: Path, updates: int = 300, timeout_s: float = 120.0, tag: str = "", tls: bool = False
+) -> Report:
+    """Create the namespaces, run the cluster to its budget, probe it, and clean up. With
+    `tls`, over mutual TLS, with a stranger in a fourth namespace trying to join.
 
     Raises NetnsUnavailable when namespaces cannot be made here.
     """
-    ns = Namespaces(tag or uuid.uuid4().hex[:8])
+    ns = Namespaces(tag or uuid.uuid4().hex[:8], count=len(NODES) + (1 if tls else 0))
     out.mkdir(parents=True, exist_ok=True)
     config = out / "cluster.yaml"
-    config.write_text(yaml.safe_dump(cluster_config(updates), sort_keys=False))
-    report = Report(namespaces=ns.names)
+    report = Report(namespaces=ns.names, tls=tls)
     launchers: dict[str, subprocess.Popen] = {}
     probe: subprocess.Popen | None = None
+    stranger: subprocess.Popen | None = None
     ns.create()
     started = time.monotonic()
     try:
+        certs = make_certs(out / "certs") if tls else None
+        rogue = make_certs(out / "rogue-certs") if tls else None
+        cfg = cluster_config(updates, certs)
+        config.write_text(yaml.safe_dump(cfg, sort_keys=False))
         launchers[LEADER] = _start_node(ns, 0, config, out)
-        probe_argv = [
-            sys.executable,
-            str(Path(__file__).resolve()),
-            "probe",
-            "--endpoint",
-            f"tcp/{ns.address(0)}:{PORT}",
-            "--seconds",
-            str(timeout_s),
-        ]
+        probe_argv = [sys.executable, str(Path(__file__).resolve()), "probe"]
+        probe_argv += ["--endpoint", cfg["cluster"]["connect"][0], "--seconds", str(timeout_s)]
+        probe_argv += ["--certs", str(certs)] if certs else []
         probe = subprocess.Popen(
             ns.exec_argv(0, probe_argv), stdout=subprocess.PIPE, text=True, bufsize=1
         )
@@ -302,6 +365,10 @@ def run_demo(out: Path, updates: int = 300, timeout_s: float = 120.0, tag: str =
             if len(launchers) == 1 and _running(snapshot["beats"], "buffer:0"):
                 for i, node in enumerate(ACTOR_NODES, start=1):
                     launchers[node] = _start_node(ns, i, config, out)
+            # The stranger comes once every process runs, so that all would hear it if let in.
+            actors_up = all(_running(snapshot["beats"], f"actor:{i}") for i in (0, 1))
+            if certs is not None and rogue is not None and stranger is None and actors_up:
+                stranger = _start_stranger(ns, certs, rogue)
             if all(p.poll() is not None for p in launchers.values()):
                 break
             if time.monotonic() - started > timeout_s:
@@ -316,8 +383,11 @@ def run_demo(out: Path, updates: int = 300, timeout_s: float = 120.0, tag: str =
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     proc.wait(timeout=10)
             report.exit_codes[node] = proc.poll()
+        if stranger is not None:
+            lines = stranger.communicate(timeout=60)[0].splitlines()
+            report.strangers = {a["attempt"]: a["outcome"] for a in map(json.loads, lines)}
     finally:
-        for proc in [*launchers.values(), *([probe] if probe else [])]:
+        for proc in [*launchers.values(), *(p for p in (probe, stranger) if p is not None)]:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
@@ -343,19 +413,65 @@ def _final_checkpoint(directory: Path) -> int | None:
         return None
 
 
-def probe(endpoint: str, seconds: float) -> None:
+def _client_tls(ca: Path, certs: Path | None) -> dict[str, Any]:
+    """Zenoh's TLS settings for a client that trusts `ca` and shows the certificate in `certs`."""
+    if certs is None:
+        return {"root_ca_certificate": str(ca)}
+    return {
+        "root_ca_certificate": str(ca),
+        "enable_mtls": True,
+        "connect_certificate": str(certs / "node.pem"),
+        "connect_private_key": str(certs / "node.key"),
+    }
+
+
+def stranger(address: str, certs: Path, rogue: Path) -> None:
+    """Try to join the run in each of JOIN_ATTEMPTS' ways; print one JSON line per attempt.
+    A stranger let in publishes on the run's control key, where every process would count
+    the message as rejected."""
+    import zenoh
+
+    from pabal.transport import keys
+    from pabal.transport.base import Channel
+    from pabal.transport.zenoh_transport import session_config
+
+    ca = certs / "ca.pem"  # the cluster's CA certificate is public; its key is not
+    ways = [
+        (f"tls/{address}", _client_tls(ca, rogue)),
+        (f"tls/{address}", _client_tls(ca, None)),
+        (f"tcp/{address}", None),
+        (f"tls/{address}", _client_tls(ca, certs)),
+    ]
+    for attempt, (endpoint, tls) in zip(JOIN_ATTEMPTS, ways, strict=True):
+        timeout_ms = MEMBER_TIMEOUT_MS if attempt == MEMBER else REFUSAL_TIMEOUT_MS
+        conf = session_config("client", [endpoint], connect_timeout_ms=timeout_ms, tls=tls)
+        try:
+            session = zenoh.open(conf)
+        except zenoh.ZError as exc:
+            outcome = f"refused ({str(exc).split(' at ')[0]})"
+        else:
+            if attempt != MEMBER:
+                session.put(keys.key(RUN_NAME, Channel.CONTROL), b"stranger")
+                time.sleep(1.0)
+            session.close()
+            outcome = "joined"
+        print(json.dumps({"attempt": attempt, "outcome": outcome}), flush=True)
+
+
+def probe(endpoint: str, seconds: float, certs: Path | None = None) -> None:
     """Print a JSON snapshot of the run every PROBE_INTERVAL_S until every process has stopped.
 
     Transitions are counted per actor twice: all that crossed the router, and those routed
     while the buffer listened (from its first `running` heartbeat to the stop); pub/sub loses
-    what is sent while no buffer subscribes.
+    what is sent while no buffer subscribes. A tls/ endpoint needs the cluster's `certs`.
     """
     from pabal.transport import keys
     from pabal.transport.base import Channel
     from pabal.transport.zenoh_transport import ZenohTransport, session_config
 
+    tls = _client_tls(certs / "ca.pem", certs) if certs else None
     transport = ZenohTransport(
-        session_config("client", connect=[endpoint]), run=RUN_NAME, sender="netns-probe"
+        session_config("client", connect=[endpoint], tls=tls), run=RUN_NAME, sender="netns-probe"
     )
     beats_sub = transport.subscribe_key(keys.all_heartbeats(RUN_NAME), Channel.HEARTBEAT)
     chunks_sub = transport.subscribe_key(
@@ -406,16 +522,25 @@ def main() -> int:
     sub = parser.add_subparsers(dest="command")
     p = sub.add_parser("probe", help="(inside namespace A) print snapshots of the run")
     p.add_argument("--endpoint", required=True)
+    p.add_argument("--certs", type=Path, help="the cluster's certificates, for a tls/ endpoint")
     p.add_argument("--seconds", type=float, default=80.0)
+    s = sub.add_parser("stranger", help="(outside the cluster) try to join the run")
+    s.add_argument("--address", required=True)
+    s.add_argument("--certs", type=Path, required=True, help="the cluster's certificates")
+    s.add_argument("--rogue", type=Path, required=True, help="certificates of another CA")
     parser.add_argument("--updates", type=int, default=300)
+    parser.add_argument("--tls", action="store_true", help="mutual TLS, and a stranger")
     parser.add_argument("--out", type=Path, default=Path("runs/netns-demo"))
     args = parser.parse_args()
     if args.command == "probe":
-        probe(args.endpoint, args.seconds)
+        probe(args.endpoint, args.seconds, args.certs)
+        return 0
+    if args.command == "stranger":
+        stranger(args.address, args.certs, args.rogue)
         return 0
     shutil.rmtree(args.out, ignore_errors=True)
     try:
-        report = run_demo(args.out.resolve(), args.updates)
+        report = run_demo(args.out.resolve(), args.updates, tls=args.tls)
     except NetnsUnavailable as exc:
         print(f"netns demo cannot run here: {exc}", file=sys.stderr)
         return EXIT_CANNOT_RUN

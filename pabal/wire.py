@@ -5,7 +5,8 @@
 
 Arrays travel as {"dtype": "<f4", "shape": [..], "data": raw bytes}. `decode` checks the
 envelope, the type, every field's type, array dtypes, shapes and sizes, and that float arrays
-are finite; anything else raises `WireError`, which receivers count and drop.
+are finite; anything else raises `WireError`, which receivers drop and count by channel and
+reason.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import functools
 import math
 import types
 import typing
-from typing import Any
+from typing import Any, Literal
 
 import msgpack
 import numpy as np
@@ -28,8 +29,16 @@ MAX_ARRAY_BYTES = 64 << 20
 ALLOWED_DTYPES = {"<f4", "<f8", "|u1", "<i4", "<i8", "|b1"}
 
 
+# Which check refused a message; receivers count each under `wire_error/<reason>`.
+Reason = Literal["unpack", "envelope", "version", "run", "type", "schema", "array", "nonfinite"]
+
+
 class WireError(ValueError):
     """A message that does not decode to what its key promises."""
+
+    def __init__(self, reason: Reason, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,21 +86,21 @@ def decode(data: bytes, expected: type, run: str) -> Envelope:
     try:
         raw = msgpack.unpackb(data, raw=False, strict_map_key=True, max_bin_len=MAX_ARRAY_BYTES)
     except Exception as exc:  # msgpack raises many types on garbage
-        raise WireError(f"not msgpack: {type(exc).__name__}") from None
+        raise WireError("unpack", type(exc).__name__) from None
     if not isinstance(raw, dict):
-        raise WireError("envelope is not a map")
+        raise WireError("envelope", "not a map")
     if raw.get("v") != SCHEMA_VERSION:
-        raise WireError(f"schema version {raw.get('v')!r}, expected {SCHEMA_VERSION}")
+        raise WireError("version", f"{raw.get('v')!r}, expected {SCHEMA_VERSION}")
     if raw.get("run") != run:
-        raise WireError("message from another run")
+        raise WireError("run", "message from another run")
     sender, seq = raw.get("from"), raw.get("seq")
     if not isinstance(sender, str) or not isinstance(seq, int) or isinstance(seq, bool):
-        raise WireError("bad sender or sequence number")
+        raise WireError("envelope", "bad sender or sequence number")
     if raw.get("type") != expected.__name__:
-        raise WireError(f"type {raw.get('type')!r}, expected {expected.__name__}")
+        raise WireError("type", f"{raw.get('type')!r}, expected {expected.__name__}")
     body = raw.get("body")
     if not isinstance(body, dict):
-        raise WireError("body is not a map")
+        raise WireError("envelope", "body is not a map")
     return Envelope(run=run, sender=sender, seq=seq, body=_build(expected, body))
 
 
@@ -117,7 +126,7 @@ def _schema(cls: type) -> tuple[dict[str, Any], frozenset[str]]:
 def _build(cls: type, body: dict[str, Any]) -> Any:
     hints, names = _schema(cls)
     if set(body) != names:
-        raise WireError(f"{cls.__name__}: fields {sorted(body)} != {sorted(names)}")
+        raise WireError("schema", f"{cls.__name__}: fields {sorted(body)} != {sorted(names)}")
     return cls(**{name: _check(hints[name], body[name], f"{cls.__name__}.{name}") for name in body})
 
 
@@ -135,13 +144,13 @@ def _check(hint: Any, value: Any, where: str) -> Any:
         return _expect(value, bool, where)
     if hint is int:
         if isinstance(value, bool):
-            raise WireError(f"{where}: expected int")
+            raise WireError("schema", f"{where}: expected int")
         return _expect(value, int, where)
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise WireError(f"{where}: expected float")
+            raise WireError("schema", f"{where}: expected float")
         if not math.isfinite(value):
-            raise WireError(f"{where}: not finite")
+            raise WireError("nonfinite", where)
         return float(value)
     if hint is str:
         return _expect(value, str, where)
@@ -158,37 +167,37 @@ def _check(hint: Any, value: Any, where: str) -> Any:
     if hint is Batch or origin is Batch:
         _expect(value, list, where)
         if len(value) != len(Batch._fields):
-            raise WireError(f"{where}: batch of {len(value)} arrays")
+            raise WireError("schema", f"{where}: batch of {len(value)} arrays")
         return Batch(
             *(_array(v, f"{where}.{n}") for v, n in zip(value, Batch._fields, strict=True))
         )
-    raise WireError(f"{where}: unsupported type {hint}")
+    raise WireError("schema", f"{where}: unsupported type {hint}")
 
 
 def _expect(value: Any, kind: type, where: str) -> Any:
     if not isinstance(value, kind):
-        raise WireError(f"{where}: expected {kind.__name__}, got {type(value).__name__}")
+        raise WireError("schema", f"{where}: expected {kind.__name__}, got {type(value).__name__}")
     return value
 
 
 def _array(value: Any, where: str) -> np.ndarray:
     if not isinstance(value, dict) or set(value) != {"dtype", "shape", "data"}:
-        raise WireError(f"{where}: not an array")
+        raise WireError("array", f"{where}: not an array")
     dtype, shape, data = value["dtype"], value["shape"], value["data"]
     if dtype not in ALLOWED_DTYPES:
-        raise WireError(f"{where}: dtype {dtype!r} not allowed")
+        raise WireError("array", f"{where}: dtype {dtype!r} not allowed")
     if (
         not isinstance(shape, list)
         or len(shape) > 4
         or not all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape)
     ):
-        raise WireError(f"{where}: bad shape")
+        raise WireError("array", f"{where}: bad shape")
     if not isinstance(data, bytes):
-        raise WireError(f"{where}: data is not bytes")
+        raise WireError("array", f"{where}: data is not bytes")
     itemsize = np.dtype(dtype).itemsize
     if math.prod(shape) * itemsize != len(data) or len(data) > MAX_ARRAY_BYTES:
-        raise WireError(f"{where}: {len(data)} bytes do not fit shape {shape} of {dtype}")
+        raise WireError("array", f"{where}: {len(data)} bytes do not fit shape {shape} of {dtype}")
     arr = np.frombuffer(data, dtype=dtype).reshape(shape)
     if arr.dtype.kind == "f" and not np.isfinite(arr).all():
-        raise WireError(f"{where}: NaN or inf")
+        raise WireError("nonfinite", f"{where}: NaN or inf")
     return arr

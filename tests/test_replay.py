@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pabal.messages import TransitionChunk
+from pabal.messages import BatchRequest, TransitionChunk
 from pabal.replay import ReplayBuffer
-from pabal.roles.buffer import SampleToInsertRatio
+from pabal.roles.buffer import BufferRole, SampleToInsertRatio
+from pabal.transport.inproc import InProcTransport
 
 
 def chunk(start: int, n: int, obs_dim: int = 3, act_dim: int = 2) -> TransitionChunk:
@@ -88,3 +89,12 @@ def test_ratio_limiter_disabled_only_checks_min_size():
     limiter = SampleToInsertRatio(samples_per_insert=None, min_size=5, tolerance=1)
     assert not limiter.can_sample(4, 0, 1)
     assert limiter.can_sample(5, 10**9, 256)
+
+
+@pytest.mark.parametrize("size", [-1, 0, 10**9])
+def test_buffer_refuses_impossible_batch_sizes(size):
+    """A well-formed request of a size outside 1..capacity is refused and counted."""
+    replay = ReplayBuffer(100, 3, 1)
+    role = BufferRole(0, replay, SampleToInsertRatio(None, 1, 1.0), InProcTransport(), seed=0)
+    assert role._answer(BatchRequest(batch_size=size)).batch is None
+    assert role.rejected == 1

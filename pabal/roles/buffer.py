@@ -93,6 +93,11 @@ class BufferRole:
         return self.replay.sample(batch_size, self.rng)
 
     def _answer(self, request: BatchRequest) -> BatchReply:
+        """A batch; a size outside 1..capacity (a negative one would crash the sampler, a huge
+        one exhaust memory) is refused and counted."""
+        if not 1 <= request.batch_size <= self.replay.capacity:
+            self.rejected += 1
+            return BatchReply(batch=None)
         return BatchReply(batch=self.sample(request.batch_size))
 
     def accepts_inserts(self) -> bool:

@@ -3,12 +3,17 @@
 Open one per process, inside that process (Zenoh is not fork-safe). Zenoh's callbacks run on
 Zenoh's threads, so they only copy the payload into a bounded deque; decoding, validation and
 the roles' work happen in the role's own thread, in `drain` and `pump`.
+
+Every payload that reaches a subscription is accounted for: delivered, `rejected/<channel>`
+(with `wire_error/<reason>`) when it does not decode, `superseded/<channel>` when newer weights
+replace it, or `dropped/<channel>` when the queue's byte bound pushes it out undecoded.
 """
 
 from __future__ import annotations
 
 import json
 import queue
+import sys
 import threading
 from collections import Counter, deque
 from collections.abc import Callable
@@ -25,9 +30,13 @@ REQUEST_TIMEOUT_S = 2.0
 # Superseded or periodic messages may be dropped under congestion; experience, gradients and
 # results must not be, so their publishers block instead.
 DROPPABLE = {Channel.WEIGHTS, Channel.POLICY, Channel.HEARTBEAT}
-# Inbound queue lengths where messages are large (a gradient of the paper's nets is ~2 MB).
-QUEUE_SIZES = {Channel.GRADIENTS: 64}
+# Inbound queues are bounded in bytes, not messages: room for a message of the wire's largest
+# size and many small ones (a gradient of the paper's nets is ~2 MB, a broadcast ~5 MB).
+QUEUE_BYTES = 128 << 20
+PAYLOAD_OVERHEAD = 64  # bytes charged per queued payload, so that empty ones are bounded too
 PENDING_QUERIES = 64
+# What `close` reports: inbound messages that did not decode, and those pushed out undecoded.
+INBOUND_LOSSES = ("rejected/", "wire_error/", "dropped/")
 
 
 def session_config(
@@ -51,14 +60,19 @@ def session_config(
     return conf
 
 
+def _count_rejected(counts: Counter[str], channel: Channel, error: WireError) -> None:
+    counts[f"rejected/{channel.value}"] += 1
+    counts[f"wire_error/{error.reason}"] += 1
+
+
 class ZenohSubscription:
-    """Received payloads, bounded; decoded and validated only when drained."""
+    """Received payloads, bounded in bytes; decoded and validated only when drained."""
 
     def __init__(
         self,
         channel: Channel,
         run: str,
-        maxlen: int,
+        max_bytes: int,
         counts: Counter[str],
         activity: threading.Event,
     ) -> None:
@@ -66,28 +80,52 @@ class ZenohSubscription:
         self.activity = activity
         self.expected = keys.MESSAGE_TYPES[channel]
         self.run = run
-        self.payloads: deque[bytes] = deque(maxlen=maxlen)
+        self.max_bytes = max_bytes
+        self.payloads: deque[bytes] = deque()
+        self._bytes = 0
+        self._lock = threading.Lock()  # Zenoh's thread appends while the role's thread drains
         self._counts = counts
         self._last_seq: dict[str, int] = {}
+        self._keep = KEEP_LAST.get(channel)
+        self._pushed_out = f"{'superseded' if self._keep else 'dropped'}/{channel.value}"
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        """Zenoh's thread: copy and enqueue, nothing else."""
-        if len(self.payloads) == self.payloads.maxlen and self.channel not in KEEP_LAST:
-            self._counts[f"dropped/{self.channel.value}"] += 1
-        self.payloads.append(sample.payload.to_bytes())
+        """Zenoh's thread: copy and enqueue, pushing out the oldest past the byte bound."""
+        data = sample.payload.to_bytes()
+        with self._lock:
+            self.payloads.append(data)
+            self._bytes += len(data) + PAYLOAD_OVERHEAD
+            while self._bytes > self.max_bytes and len(self.payloads) > 1:
+                self._bytes -= len(self.payloads.popleft()) + PAYLOAD_OVERHEAD
+                self._counts[self._pushed_out] += 1
         self.activity.set()
 
-    def drain(self, limit: int | None = None) -> list:
-        out = []
-        while self.payloads and (limit is None or len(out) < limit):
+    def _pop(self) -> bytes | None:
+        with self._lock:
+            if not self.payloads:
+                return None
             data = self.payloads.popleft()
+            self._bytes -= len(data) + PAYLOAD_OVERHEAD
+            return data
+
+    def drain(self, limit: int | None = None) -> list:
+        """Decode what has arrived. Keep-last channels return only their newest messages, but
+        decode every payload first, so that each malformed one is counted."""
+        out = []
+        while limit is None or len(out) < limit:
+            data = self._pop()
+            if data is None:
+                break
             try:
                 envelope = decode(data, self.expected, self.run)
-            except WireError:
-                self._counts[f"rejected/{self.channel.value}"] += 1
+            except WireError as exc:
+                _count_rejected(self._counts, self.channel, exc)
                 continue
             self._track(envelope.sender, envelope.seq)
             out.append(envelope.body)
+        if self._keep is not None and len(out) > self._keep:
+            self._counts[f"superseded/{self.channel.value}"] += len(out) - self._keep
+            out = out[-self._keep :]
         return out
 
     def _track(self, sender: str, seq: int) -> None:
@@ -105,13 +143,13 @@ class ZenohTransport:
         config: zenoh.Config,
         run: str,
         sender: str,
-        queue_size: int = 1024,
+        queue_bytes: int = QUEUE_BYTES,
         request_timeout_s: float = REQUEST_TIMEOUT_S,
     ) -> None:
         self.session = zenoh.open(config)
         self.run = run
         self.sender = sender
-        self.queue_size = queue_size
+        self.queue_bytes = queue_bytes
         self.request_timeout_s = request_timeout_s
         self._counts: Counter[str] = Counter()
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -130,8 +168,7 @@ class ZenohTransport:
 
     def subscribe_key(self, key_expr: str, channel: Channel) -> ZenohSubscription:
         """Subscribe to any key expression (e.g. every heartbeat) carrying `channel`'s type."""
-        maxlen = KEEP_LAST.get(channel, QUEUE_SIZES.get(channel, self.queue_size))
-        sub = ZenohSubscription(channel, self.run, maxlen, self._counts, self.activity)
+        sub = ZenohSubscription(channel, self.run, self.queue_bytes, self._counts, self.activity)
         self._declared.append(self.session.declare_subscriber(key_expr, sub.on_sample))
         self._subscriptions.append(sub)
         return sub
@@ -205,8 +242,8 @@ class ZenohTransport:
         try:
             data = query.payload.to_bytes() if query.payload is not None else b""
             request = decode(data, keys.MESSAGE_TYPES[channel], self.run).body
-        except WireError:
-            self._counts[f"rejected/{channel.value}"] += 1
+        except WireError as exc:
+            _count_rejected(self._counts, channel, exc)
             query.reply_err(b"bad request")
             return
         reply = handler(request)
@@ -227,8 +264,8 @@ class ZenohTransport:
                 try:
                     expected = keys.REPLY_TYPES[channel]
                     return decode(reply.ok.payload.to_bytes(), expected, self.run).body
-                except WireError:
-                    self._counts[f"rejected/{channel.value}"] += 1
+                except WireError as exc:
+                    _count_rejected(self._counts, channel, exc)
         except zenoh.ZError:
             self._counts[f"send_failed/{channel.value}"] += 1
         return None
@@ -247,6 +284,12 @@ class ZenohTransport:
         self.activity.clear()
 
     def close(self) -> None:
+        """Close the session, first printing what was rejected or dropped on the way in: a
+        launcher sends no heartbeat, so this line is its only record of stray traffic."""
+        losses = {k: v for k, v in sorted(self._counts.items()) if k.startswith(INBOUND_LOSSES)}
+        if losses:
+            line = f"{self.sender}: inbound messages rejected or dropped {json.dumps(losses)}"
+            print(line, file=sys.stderr, flush=True)
         for declared in self._declared:
             declared.undeclare()
         for pub in self._publishers.values():

@@ -1,136 +1,312 @@
-"""Malformed messages on every key of a running cluster: dropped, counted, nothing crashes."""
+"""10,000 malformed messages on every key of a running cluster, and every one accounted for.
+
+Each payload is published with congestion control BLOCK, so neither Zenoh nor the router may
+drop it, and every process subscribed to its key must count it exactly once: as
+`rejected/<channel>` and `wire_error/<reason>` when it does not decode, or in its role's
+`rejected` when it decodes but does not fit (wrong shapes). Workers report their counters in
+heartbeats; the launcher, which sends none, in the line its transport prints on closing.
+
+One case is bounded rather than exact: a well-formed weight broadcast of the wrong shape. Only
+the newest broadcast of a drain reaches the role, so each is either rejected by the role or
+counted as `superseded/<channel>`, a counter it shares with superseded genuine broadcasts.
+"""
 
 from __future__ import annotations
 
+import json
+import math
+import re
 import signal
 import time
+from collections import Counter
+from typing import Any
 
 import msgpack
 import numpy as np
 import pytest
 import torch
+import zenoh
 
 from pabal.checkpoint import load_latest
-from pabal.messages import GradientMessage, TransitionChunk, WeightsMessage
+from pabal.messages import (
+    SCHEMA_VERSION,
+    BatchRequest,
+    Control,
+    EpisodeMessage,
+    EvalMessage,
+    GradientMessage,
+    Heartbeat,
+    TransitionChunk,
+    WeightsMessage,
+)
 from pabal.transport import keys
 from pabal.transport.base import Channel
-from pabal.transport.zenoh_transport import ZenohTransport, session_config
-from pabal.wire import encode
+from pabal.transport.inproc import KEEP_LAST
+from pabal.transport.zenoh_transport import session_config
+from pabal.wire import MAX_ARRAY_BYTES, WIRE_TYPES, WireError, decode, encode
 
 from .test_cluster import cluster_file, heartbeats, launch
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 
 RUN = "c"
+TOTAL = 10_000
+Proc = tuple[str, int]
+LAUNCHER: Proc = ("launcher", 0)
+WORKERS: list[Proc] = [("owner", 0), ("evaluator", 0), ("buffer", 0), ("learner", 0), ("actor", 0)]
+BATCH_KEY = keys.key(RUN, Channel.BATCH, 0)
+QUERY_WINDOW = 16  # outstanding batch queries, well under the buffer's PENDING_QUERIES
+COUNTED = ("rejected/", "wire_error/", "dropped/")
+# Roles whose `rejected` counts every misfit they receive (they have no keep-last channel).
+ROLE_EXACT = {("buffer", 0), ("owner", 0)}
+
+# Who hears each key in cluster_file's topology (one actor, buffer and learner). The batch key
+# is queried, not published; the buffer answers.
+HEARD_BY: dict[str, tuple[Channel, list[Proc]]] = {
+    keys.key(RUN, Channel.TRANSITIONS, 0): (Channel.TRANSITIONS, [("buffer", 0)]),
+    BATCH_KEY: (Channel.BATCH, [("buffer", 0)]),
+    keys.key(RUN, Channel.GRADIENTS): (Channel.GRADIENTS, [("owner", 0)]),
+    keys.key(RUN, Channel.WEIGHTS): (Channel.WEIGHTS, [("learner", 0)]),
+    keys.key(RUN, Channel.POLICY): (Channel.POLICY, [("actor", 0), ("evaluator", 0)]),
+    keys.key(RUN, Channel.EPISODES): (Channel.EPISODES, [LAUNCHER]),
+    keys.key(RUN, Channel.EVAL): (Channel.EVAL, [LAUNCHER]),
+    keys.heartbeat(RUN, "buffer", 0): (Channel.HEARTBEAT, [LAUNCHER, ("actor", 0)]),
+    keys.heartbeat(RUN, "owner", 0): (Channel.HEARTBEAT, [LAUNCHER]),
+    keys.key(RUN, Channel.CONTROL): (Channel.CONTROL, [*WORKERS, LAUNCHER]),
+}
 
 
-def malformed(rng: np.random.Generator) -> list[bytes]:
-    """One of each kind of bad payload."""
-    good = encode(WeightsMessage(0, 1, {"policy": np.ones(4, np.float32)}), RUN, "evil", 0)
+def chunk(n: int, obs_dim: int = 3, rewards: int | None = None) -> TransitionChunk:
+    obs, flags = np.zeros((n, obs_dim), np.float32), np.zeros(n, np.uint8)
+    reward = np.zeros(n if rewards is None else rewards, np.float32)
+    return TransitionChunk(0, obs, np.zeros((n, 1), np.float32), reward, obs, flags, flags)
+
+
+def gradient(critic: int, policy: int | None = None) -> GradientMessage:
+    ones = np.ones(max(critic, policy or 0), np.float32)
+    head = None if policy is None else ones[:policy]
+    return GradientMessage(0, 0, 0, ones[:critic], head, None, ones[:1], {"loss": 1.0})
+
+
+# A well-formed message per channel: what each kind of damage starts from.
+EXAMPLES: dict[Channel, Any] = {
+    Channel.TRANSITIONS: chunk(2),
+    Channel.BATCH: BatchRequest(32),
+    Channel.GRADIENTS: gradient(4),
+    Channel.WEIGHTS: WeightsMessage(0, 1, {"policy": np.ones(4, np.float32)}),
+    Channel.POLICY: WeightsMessage(0, 1, {"policy": np.ones(4, np.float32)}),
+    Channel.EPISODES: EpisodeMessage(0, 1, 1.0, 1),
+    Channel.EVAL: EvalMessage(1, 0, (1.0,), 1.0),
+    Channel.HEARTBEAT: Heartbeat("buffer", 0, "h", 1, "running", 1.0, 0, {"accepting": 1.0}),
+    Channel.CONTROL: Control("noop"),
+}
+# Well-formed messages whose shapes do not fit the receiving role. The weights look newer
+# than any owner's, so that a role tries (and fails) to load them.
+MISFIT_WEIGHTS = WeightsMessage(2**62, 1, {"policy": np.ones(3, np.float32)})
+MISFITS: dict[Channel, list[Any]] = {
+    Channel.TRANSITIONS: [chunk(2, obs_dim=99), chunk(2, rewards=3)],
+    Channel.GRADIENTS: [gradient(7), gradient(4, policy=3)],  # the owner's critic is larger
+    Channel.WEIGHTS: [MISFIT_WEIGHTS],
+    Channel.POLICY: [MISFIT_WEIGHTS],
+}
+
+
+def _poison(value: Any) -> bool:
+    """Make the first float or float32 array inside a decoded body NaN; False if it has none."""
+    items = value.items() if isinstance(value, dict) else enumerate(value)
+    for k, v in items:
+        if isinstance(v, float):
+            value[k] = math.nan
+            return True
+        if isinstance(v, dict) and v.get("dtype") == "<f4" and v["data"]:
+            v["data"] = np.full(len(v["data"]) // 4, np.nan, np.float32).tobytes()
+            return True
+        if isinstance(v, dict | list) and _poison(v):
+            return True
+    return False
+
+
+def _first_array(value: Any) -> dict | None:
+    if not isinstance(value, dict | list):
+        return None
+    if isinstance(value, dict) and set(value) == {"dtype", "shape", "data"}:
+        return value
+    children = value.values() if isinstance(value, dict) else value
+    return next((a for c in children if (a := _first_array(c)) is not None), None)
+
+
+def damaged(rng: np.random.Generator, channel: Channel) -> list[bytes]:
+    """One payload of each kind of damage that `channel`'s message type admits."""
+    example = EXAMPLES[channel]
+    good = encode(example, RUN, "evil", 0)
     envelope = msgpack.unpackb(good)
-    wrong_schema = msgpack.packb({**envelope, "v": 999})
-    other_run = encode(WeightsMessage(0, 1, {"policy": np.ones(4, np.float32)}), "not-c", "evil", 0)
-    nan = encode(
-        WeightsMessage(0, 10**6, {"policy": np.full(4, np.nan, np.float32)}), RUN, "evil", 0
-    )
-    huge = msgpack.packb(
-        {
-            **envelope,
-            "body": {
-                "version": 1,
-                "groups": {"policy": {"dtype": "<f4", "shape": [1 << 30], "data": b"\x00" * 8}},
-            },
-        }
-    )
-    return [
-        rng.bytes(int(rng.integers(1, 300))),
-        good[: len(good) // 2],
-        wrong_schema,
-        other_run,
-        nan,
-        huge,
+    other = rng.choice(sorted(set(WIRE_TYPES) - {type(example).__name__}))
+    out = [
+        rng.bytes(int(rng.integers(0, 300))),
+        good[: int(rng.integers(0, len(good)))],  # truncated
+        msgpack.packb({**envelope, "v": SCHEMA_VERSION + 1}),
+        msgpack.packb({**envelope, "run": "another-run"}),
+        msgpack.packb({**envelope, "type": str(other)}),
+        msgpack.packb({**envelope, "body": {**envelope["body"], "extra": 0}}),
     ]
+    nan, huge = msgpack.unpackb(good), msgpack.unpackb(good)
+    if _poison(nan["body"]):
+        out.append(msgpack.packb(nan))
+    array = _first_array(huge["body"])
+    if array is not None:  # claims 2**30 elements, carries a few bytes
+        array["shape"] = [1 << 30]
+        out.append(msgpack.packb(huge))
+    return out
 
 
-def wrong_shapes() -> list[tuple[Channel, int | None, object]]:
-    """Well-formed messages whose shapes do not fit the receiving role."""
-    bad_chunk = TransitionChunk(
-        0,
-        *(np.zeros((2, 99), np.float32) for _ in range(2)),
-        np.zeros(2, np.float32),
-        np.zeros((2, 99), np.float32),
-        np.zeros(2, np.uint8),
-        np.zeros(2, np.uint8),
+def too_large() -> bytes:
+    """A transition chunk whose observations exceed the wire's largest array."""
+    envelope = msgpack.unpackb(encode(chunk(2), RUN, "evil", 0))
+    n = MAX_ARRAY_BYTES // 4 + 1
+    envelope["body"]["obs"] = {"dtype": "<f4", "shape": [n], "data": bytes(4 * n)}
+    return msgpack.packb(envelope)
+
+
+def storm(rng: np.random.Generator, total: int) -> list[tuple[str, bytes]]:
+    """`total` (key, payload) pairs: rounds of every kind of damage on every key, and misfits."""
+    plan = [(keys.key(RUN, Channel.TRANSITIONS, 0), too_large())]
+    while len(plan) < total:
+        for key, (channel, _) in HEARD_BY.items():
+            plan += [(key, p) for p in damaged(rng, channel)]
+            plan += [(key, encode(m, RUN, "evil", 0)) for m in MISFITS.get(channel, ())]
+    return plan[:total]
+
+
+def reason(payload: bytes, channel: Channel) -> str | None:
+    """Why the wire refuses `payload` on `channel`, or None when it decodes (a misfit)."""
+    try:
+        decode(payload, keys.MESSAGE_TYPES[channel], RUN)
+    except WireError as exc:
+        return exc.reason
+    return None
+
+
+Bounded = Counter[tuple[Proc, Channel]]
+
+
+def account(plan: list[tuple[str, bytes]]) -> tuple[dict[Proc, Counter[str]], Bounded]:
+    """What each process must count: exactly, and misfit weights by process and channel."""
+    exact: dict[Proc, Counter[str]] = {p: Counter() for p in [*WORKERS, LAUNCHER]}
+    bounded: Bounded = Counter()
+    for key, payload in plan:
+        channel, procs = HEARD_BY[key]
+        why = reason(payload, channel)
+        assert why is not None or channel in MISFITS, (key, payload)
+        for proc in procs:
+            if why is not None:
+                exact[proc].update([f"rejected/{channel.value}", f"wire_error/{why}"])
+            elif channel in KEEP_LAST:
+                bounded[(proc, channel)] += 1
+            else:
+                exact[proc]["rejected"] += 1
+    return exact, bounded
+
+
+def tally(counters: dict[str, float], role_rejected: bool) -> Counter[str]:
+    """The counters `account` predicts, as a process reports them."""
+    out = Counter({k: int(v) for k, v in counters.items() if k.startswith(COUNTED) and v})
+    if role_rejected and counters.get("rejected"):
+        out["rejected"] = int(counters["rejected"])
+    return out
+
+
+def publish(session: zenoh.Session, plan: list[tuple[str, bytes]]) -> None:
+    """Put every payload reliably; send batch payloads as queries, a window at a time."""
+    pubs = {
+        key: session.declare_publisher(
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
+        )
+        for key in HEARD_BY
+        if key != BATCH_KEY
+    }
+    pending: list[Any] = []
+    for key, payload in plan:
+        if key != BATCH_KEY:
+            pubs[key].put(payload)
+            continue
+        pending.append(session.get(BATCH_KEY, payload=payload, timeout=30.0))
+        if len(pending) >= QUERY_WINDOW:
+            for _ in pending.pop(0):  # until the buffer's (error) reply ends the query
+                pass
+    for handler in pending:
+        for _ in handler:
+            pass
+    for pub in pubs.values():
+        pub.undeclare()
+
+
+def counted_as_expected(beats: dict, exact: dict[Proc, Counter[str]]) -> bool:
+    return all(
+        p in beats and tally(beats[p].counters, p in ROLE_EXACT) == exact[p] for p in WORKERS
     )
-    bad_grad = GradientMessage(
-        0, 0, 0, np.ones(7, np.float32), None, None, np.ones(1, np.float32), {}
-    )
-    huge_grad = GradientMessage(
-        0, 0, 0, np.full(7, 1e30, np.float32), None, None, np.ones(1, np.float32), {}
-    )
-    bad_weights = WeightsMessage(2**62, 10**9, {"policy": np.ones(3, np.float32)})
-    return [
-        (Channel.TRANSITIONS, 0, bad_chunk),
-        (Channel.GRADIENTS, None, bad_grad),
-        (Channel.GRADIENTS, None, huge_grad),
-        (Channel.WEIGHTS, None, bad_weights),
-        (Channel.POLICY, None, bad_weights),
-    ]
 
 
-def test_malformed_messages_are_rejected_and_counted(tmp_path):
+def launcher_counts(out: str) -> Counter[str]:
+    match = re.search(r"^launcher-\S+: .*?(\{.*\})$", out, re.MULTILINE)
+    return Counter(json.loads(match.group(1)) if match else {})
+
+
+def updates(beats: dict) -> float:
+    return beats[("owner", 0)].counters.get("updates", -1)
+
+
+def training(beats: dict) -> bool:
+    """Every worker past start-up (its subscriptions declared), and the owner updating."""
+    running = set(WORKERS) == {p for p, hb in beats.items() if hb.state == "running"}
+    return running and updates(beats) > 10
+
+
+def test_malformed_message_storm_is_counted_exactly(tmp_path):
     path, endpoint = cluster_file(tmp_path, updates=100_000)
+    plan = storm(np.random.default_rng(0), TOTAL)
+    exact, bounded = account(plan)
     proc = launch(path)
-    rng = np.random.default_rng(0)
-    evil = ZenohTransport(session_config("client", connect=[endpoint]), run=RUN, sender="evil")
+    session = zenoh.open(session_config("client", connect=[endpoint]))
     try:
         deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
+        before: dict = {}
+        while time.monotonic() < deadline and not training(before):
             before = heartbeats(endpoint, 1.5)
-            if before.get(("owner", 0)) and before[("owner", 0)].counters.get("updates", -1) > 10:
-                break
-        targets = [
-            keys.key(RUN, ch, i)
-            for ch, i in [
-                (Channel.TRANSITIONS, 0),
-                (Channel.GRADIENTS, None),
-                (Channel.WEIGHTS, None),
-                (Channel.POLICY, None),
-                (Channel.EPISODES, None),
-                (Channel.EVAL, None),
-                (Channel.CONTROL, None),
-            ]
-        ] + [keys.heartbeat(RUN, "owner", 0)]
-        sent = 0
-        for _ in range(40):
-            for key in targets:
-                for payload in malformed(rng):
-                    evil._publisher(key, Channel.EPISODES).put(payload)
-                    sent += 1
-            for channel, index, message in wrong_shapes():
-                evil.publish(channel, message, index)
-                sent += 1
-            for payload in malformed(rng):  # and at the buffer's queryable
-                evil.session.get(keys.key(RUN, Channel.BATCH, 0), payload=payload, timeout=0.5)
-                sent += 1
-            time.sleep(0.02)
-        time.sleep(3)
-        after = heartbeats(endpoint, 2.0)
+        assert training(before), before
+        assert all(not tally(hb.counters, True) for hb in before.values()), before
+        started = time.monotonic()
+        publish(session, plan)
+        published_s = time.monotonic() - started
+        deadline = time.monotonic() + 60
+        after = heartbeats(endpoint, 1.5)
+        while not counted_as_expected(after, exact) and time.monotonic() < deadline:
+            after = heartbeats(endpoint, 1.5)
+        counted_s = time.monotonic() - started
         assert set(after) == set(before), "every process still reports"
-        assert all(hb.pid == before[k].pid for k, hb in after.items()), "nobody restarted"
-        total_rejected = sum(
-            v for hb in after.values() for name, v in hb.counters.items() if "rejected" in name
-        )
-        assert total_rejected >= 40 * 6, after
-        assert after[("buffer", 0)].counters["rejected"] >= 40
-        assert after[("owner", 0)].counters["rejected"] >= 80
-        assert after[("owner", 0)].counters.get("updates", -1) > before[("owner", 0)].counters.get(
-            "updates", -1
-        )
-        print(f"sent {sent} malformed messages; rejected {total_rejected:.0f}")
+        assert all(hb.pid == before[k].pid and hb.restarts == 0 for k, hb in after.items())
+        for p in WORKERS:
+            assert tally(after[p].counters, p in ROLE_EXACT) == exact[p], p
+        for (p, channel), n in bounded.items():  # rejected by the role or superseded
+            c = after[p].counters
+            superseded = c.get(f"superseded/{channel.value}", 0)
+            assert 0 < c["rejected"] <= n <= c["rejected"] + superseded, (p, n, c)
+        mark = updates(after)
+        while updates(after) <= mark and time.monotonic() < deadline + 30:
+            after = heartbeats(endpoint, 1.5)
+        assert updates(after) > mark > updates(before), "training goes on after the storm"
     finally:
-        evil.close()
+        session.close()
         proc.send_signal(signal.SIGINT)
-        proc.communicate(timeout=120)
+        out, _ = proc.communicate(timeout=120)
+    assert launcher_counts(out) == exact[LAUNCHER], out
     state = load_latest(tmp_path / "runs" / "c" / "checkpoints")
     assert all(torch.isfinite(w).all() for w in state["owner"]["weights"].values())
+    sent = Counter(key for key, _ in plan)
+    deliveries = sum(n * len(HEARD_BY[key][1]) for key, n in sent.items())
+    print(f"{TOTAL:,} malformed messages ({deliveries:,} deliveries) published in "
+          f"{published_s:.1f} s, all counted {counted_s:.1f} s after the first")  # fmt: skip
+    for key, (_, procs) in HEARD_BY.items():
+        name = key.removeprefix(keys.prefix(RUN) + "/")
+        print(f"  {name:18} {sent[key]:5} x {len(procs)} subscribers, each counted every one")
