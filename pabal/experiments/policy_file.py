@@ -22,6 +22,7 @@ from pabal.algo.networks import ACTIVATIONS, TanhGaussianPolicy
 from pabal.builder import build_policy, make_env
 from pabal.checkpoint import CheckpointError, load_latest
 from pabal.config import ConfigError, load_config
+from pabal.experiments.numpy_policy import NumpyPolicy
 from pabal.monitor.summary import summarize
 from pabal.roles.policy_copy import load_policy
 
@@ -39,12 +40,11 @@ class PolicyFile:
     path: Path
     policy: TanhGaussianPolicy
     trained: dict[str, Any]
+    fast: NumpyPolicy
 
     def mean_action(self, obs: np.ndarray) -> np.ndarray:
         """E[pi(a|s)]: the deterministic action of evaluation and online application."""
-        with torch.no_grad():
-            x = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
-            return self.policy.mean_action(x)[0].numpy().astype(np.float64)
+        return self.fast.mean_action(obs)
 
 
 def export_policy(run_dir: Path, out: Path) -> Path:
@@ -137,7 +137,7 @@ def read_policy(path: str | Path) -> PolicyFile:
     if not load_policy(policy, blob["policy"].numpy()):
         raise PolicyFileError(f"{path}: the weights do not fit the network it describes")
     policy.eval()
-    return PolicyFile(path, policy, trained)
+    return PolicyFile(path, policy, trained, NumpyPolicy.from_torch(policy))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

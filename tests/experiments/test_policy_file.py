@@ -88,3 +88,19 @@ def test_errors_are_one_line(tmp_path):
     with pytest.raises(PolicyFileError) as exc:
         read_policy(path)
     assert len(str(exc.value).splitlines()) == 1
+
+
+@pytest.mark.parametrize("activation", ["gelu", "relu", "tanh", "elu", "silu"])
+def test_numpy_mean_action_matches_torch(activation):
+    from pabal.algo.networks import TanhGaussianPolicy
+    from pabal.experiments.numpy_policy import NumpyPolicy
+
+    torch.manual_seed(3)
+    low, high = torch.tensor([-3.0, -0.7]), torch.tensor([3.0, 0.7])
+    policy = TanhGaussianPolicy(56, low, high, layers=5, units=256, activation=activation)
+    fast = NumpyPolicy.from_torch(policy)
+    obs = np.random.default_rng(1).normal(scale=2.0, size=(64, 56)).astype(np.float32)
+    with torch.no_grad():
+        want = policy.mean_action(torch.from_numpy(obs)).numpy()
+    got = np.stack([fast.mean_action(o) for o in obs])
+    np.testing.assert_allclose(got, want, atol=2e-5)
