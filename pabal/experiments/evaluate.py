@@ -196,7 +196,19 @@ def summaries(settings: EvalSettings, log: TrialLog, trials: int) -> list[Method
     return [summarize_method(m, sorted(rs, key=lambda r: r.seed)) for m, rs in by_method.items()]
 
 
-def write_report(out: Path, settings: EvalSettings, table: list[MethodSummary]) -> str:
+def run_timing(trials: int, seconds: float, workers: int) -> dict[str, float]:
+    """What this invocation ran, and how fast (a continued evaluation times its own part)."""
+    return {
+        "trials": trials,
+        "seconds": round(seconds, 1),
+        "workers": workers,
+        "trials_per_s": trials / seconds if seconds > 0 else 0.0,
+    }
+
+
+def write_report(
+    out: Path, settings: EvalSettings, table: list[MethodSummary], timing: dict[str, float]
+) -> str:
     """results.json and table.md; returns the markdown."""
     from pabal.experiments.methods import PAPER_TABLE_3
 
@@ -206,6 +218,7 @@ def write_report(out: Path, settings: EvalSettings, table: list[MethodSummary]) 
         "settings": asdict(settings),
         "methods": [s.to_dict() for s in table],
         "paper": {m: asdict(r) for m, r in PAPER_TABLE_3.items()},
+        "last_run": timing,
     }
     (out / RESULTS_FILE).write_text(json.dumps(report, indent=2) + "\n")
     return md
@@ -266,13 +279,20 @@ def run(args: argparse.Namespace) -> int:
         pending_tasks(settings, args.trials, log.done())
     )
     interrupted = False
+    started = time.monotonic()
     with EvalProgress(total, done) as progress:
         try:
             run_trials(settings, args.trials, args.workers, log, progress.advance)
         except KeyboardInterrupt:
             interrupted = True
-    md = write_report(args.out, settings, summaries(settings, log, args.trials))
+    timing = run_timing(progress.done - done, time.monotonic() - started, args.workers)
+    md = write_report(args.out, settings, summaries(settings, log, args.trials), timing)
     print(md)
+    if timing["trials"]:
+        print(
+            f"{timing['trials']} trials in {timing['seconds']:.0f} s on {args.workers} workers "
+            f"({timing['trials_per_s']:.1f}/s)"
+        )
     print(f"wrote {args.out / TABLE_FILE}, {args.out / RESULTS_FILE}, {args.out / TRIALS_FILE}")
     if interrupted:
         print("interrupted: the same command continues where this one stopped", file=sys.stderr)

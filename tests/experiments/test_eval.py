@@ -86,6 +86,7 @@ def test_cli_runs_workers_and_writes_the_report(tmp_path, policies, capsys):
     ]
     assert all(m["trials"] == 2 for m in report["methods"])
     assert report["settings"]["policy_sha256"].keys() == {"safe", "nosafe"}
+    assert report["last_run"]["trials"] == 6 and report["last_run"]["workers"] == 2
     assert "table.md" in capsys.readouterr().out
 
 
