@@ -40,7 +40,8 @@ bench: $(STAMP)
 # One cluster per run, each on its own port; a finished run leaves a stamp, so a stopped
 # `make curves` redoes only what is missing (an unfinished run resumes from its checkpoint).
 curves: $(CURVE_RUNS:%=runs/.done/%)
-	$(VENV)/bin/pabal curves $(CURVE_RUNS:%=runs/%) --out docs/img/training-curves.png
+	$(VENV)/bin/pabal curves $(CURVE_RUNS:%=runs/%) --out docs/img/training-curves.png \
+		--machine "$$(nproc) CPU cores, two runs at a time"
 
 runs/.done/curve-%: $(STAMP)
 	@mkdir -p runs/.done

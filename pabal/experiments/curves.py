@@ -76,7 +76,7 @@ def build_curve(label: str, run_dirs: list[Path]) -> Curve:
         low=[b[1] for b in bands],
         high=[b[2] for b in bands],
         seeds_at=[len(v) for v in values],
-        budget_updates=max(s.updates for s in summaries),
+        budget_updates=max(s.budget_updates or s.updates for s in summaries),
         wall_time_s=statistics.fmean(walls) if walls else math.nan,
     )
 
@@ -106,7 +106,7 @@ def plot_curves(curves: list[Curve], out: Path, note: str) -> Path:
         title="Training curves: mean over seeds, 95% confidence band",
     )
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", title="variant (seeds)")
+    ax.legend(loc="best", title="variant (seeds)")
     fig.text(0.01, 0.01, note, fontsize=8, color="dimgrey")
     fig.tight_layout(rect=(0, 0.04, 1, 1))
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -115,17 +115,19 @@ def plot_curves(curves: list[Curve], out: Path, note: str) -> Path:
     return out
 
 
-def default_note(curves: list[Curve]) -> str:
+def default_note(curves: list[Curve], machine: str | None) -> str:
     budget = max(c.budget_updates for c in curves)
     walls = [c.wall_time_s for c in curves if not math.isnan(c.wall_time_s)]
     wall = f", about {statistics.fmean(walls) / 60:.0f} min per run" if walls else ""
-    return f"budget: {budget:,} updates per run (the paper: 1,000,000){wall}"
+    where = f" on {machine}" if machine else ""
+    return f"budget: {budget:,} updates per run (the paper: 1,000,000){wall}{where}"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("runs", type=Path, nargs="+", help="run directories (one per seed)")
     parser.add_argument("--out", type=Path, default=Path("curves/training-curves.png"))
     parser.add_argument("--note", help="text under the figure (default: the budget run)")
+    parser.add_argument("--machine", help="where the runs trained, for the default note")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -134,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
     except CurvesError as exc:
         print(f"pabal curves: error: {exc}", file=sys.stderr)
         return 2
-    note = args.note or default_note(curves)
+    note = args.note or default_note(curves, args.machine)
     png = plot_curves(curves, args.out, note)
     data = args.out.with_suffix(".json")
     data.write_text(json.dumps({"note": note, "curves": [asdict(c) for c in curves]}, indent=2))

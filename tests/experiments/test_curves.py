@@ -1,0 +1,79 @@
+"""`pabal curves`: runs grouped by variant, the mean over seeds with a 95% t-band, a PNG."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+from scipy import stats
+
+from pabal.cli.pabal import main
+from pabal.config import dump_config, validate_config
+from pabal.experiments.curves import build_curves
+
+SCORES = {  # (variant, seed) -> eval/score at updates 100, 200
+    (True, 0): [10.0, 30.0],
+    (True, 1): [20.0, 50.0],
+    (True, 2): [30.0, 40.0],
+    (False, 0): [-5.0, 0.0],
+    (False, 1): [-15.0],  # stopped early: one point
+}
+
+
+def make_run(root: Path, safe: bool, seed: int) -> Path:
+    run = root / f"curve-{'safe' if safe else 'nosafe'}-{seed}"
+    run.mkdir(parents=True)
+    cfg = validate_config(
+        {
+            "run": {"name": run.name, "seed": seed},
+            "env": {"id": "pabal/OnRampMerge-v0", "kwargs": {"safety_reward": safe}},
+            "budget": {"updates": 200},
+        }
+    )
+    (run / "config.yaml").write_text(dump_config(cfg))
+    with open(run / "metrics.csv", "w", newline="") as f:
+        out = csv.writer(f)
+        out.writerow(["time", "env_steps", "updates", "name", "value"])
+        for i, score in enumerate(SCORES[safe, seed]):
+            out.writerow([10.0 * (i + 1), 150 * (i + 1), 100 * (i + 1), "eval/score", score])
+    (run / "train.log").write_text(
+        "2026-12-12 10:00:00 node local: started 5 processes\n"
+        "2026-12-12 10:00:30 node local: stopped\n"
+    )
+    return run
+
+
+@pytest.fixture
+def runs(tmp_path):
+    return [make_run(tmp_path / "runs", safe, seed) for safe, seed in SCORES]
+
+
+def test_mean_and_t_band_per_variant(runs):
+    curves = {c.label: c for c in build_curves(runs)}
+    safe = curves["DSAC with safety evaluation"]
+    assert safe.updates == [100, 200] and safe.seeds_at == [3, 3]
+    assert safe.mean == [20.0, 40.0]
+    half = stats.t.ppf(0.975, 2) * 10.0 / 3**0.5  # sd of (10, 20, 30) is 10
+    assert safe.low[0] == pytest.approx(20.0 - half) and safe.high[0] == pytest.approx(20.0 + half)
+    nosafe = curves["DSAC without safety evaluation"]
+    assert nosafe.seeds_at == [2, 1] and nosafe.mean == [-10.0, 0.0]
+    assert nosafe.low[1] == nosafe.high[1] == 0.0  # one seed: no band
+    assert safe.budget_updates == 200 and safe.wall_time_s == 30.0
+
+
+def test_cli_writes_png_and_json(runs, tmp_path, capsys):
+    out = tmp_path / "curves.png"
+    assert main(["curves", *map(str, runs), "--out", str(out), "--machine", "2 cores"]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
+    data = json.loads(out.with_suffix(".json").read_text())
+    assert "budget: 200 updates per run" in data["note"] and "on 2 cores" in data["note"]
+    assert len(data["curves"]) == 2
+    assert "3 runs, last evaluation 40.0" in capsys.readouterr().out
+
+
+def test_not_a_run_directory(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    assert main(["curves", str(tmp_path / "empty")]) == 2
+    assert "not a run directory" in capsys.readouterr().err
