@@ -1,6 +1,6 @@
 """`pabal`: the paper's experiments on trained policies.
 
-  pabal eval     Table 3: outcome rates with 95% intervals per method, beside the paper's
+  pabal eval     Table 3: outcome rates with 95% intervals per method, beside the paper's ones
   pabal demo     one shielded episode: snapshots, and the states and actions over time
   pabal curves   training curves over seeds (mean and 95% band) from run directories
   pabal export   a run's latest checkpoint as a small policy file (the actor only)
@@ -30,8 +30,8 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     argv = sys.argv[1:] if argv is None else argv
     for name, module in COMMANDS.items():
-        help_line = _help_line(name)
-        cmd = sub.add_parser(name, help=help_line, description=help_line)
+        line = _help_line(name)
+        cmd = sub.add_parser(name, help=line.replace("%", "%%"), description=line)
         if argv and argv[0] == name:
             importlib.import_module(module).add_arguments(cmd)
     args = parser.parse_args(argv)
@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _help_line(name: str) -> str:
     line = next(ln for ln in __doc__.splitlines() if ln.strip().startswith(f"pabal {name}"))
-    return line.split(name, 1)[1].strip().replace("%", "%%")  # argparse %-formats help
+    return line.split(name, 1)[1].strip()
 
 
 if __name__ == "__main__":

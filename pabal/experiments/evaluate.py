@@ -250,12 +250,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="worker processes, one libsumo each (default: one per core)",
     )
     parser.add_argument(
-        "--density", choices=("sparse", "medium", "dense"), default="medium", help="traffic"
+        "--density",
+        choices=("sparse", "medium", "dense"),
+        default="medium",
+        help="traffic (default: %(default)s)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="scene seed of the first trial")
-    parser.add_argument("--policy-safe", type=Path, default=Path("policies/dsac-safe.pt"))
-    parser.add_argument("--policy-nosafe", type=Path, default=Path("policies/dsac-nosafe.pt"))
-    parser.add_argument("--out", type=Path, default=Path("eval"), help="output directory")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="scene seed of the first trial (default: 0)"
+    )
+    parser.add_argument(
+        "--policy-safe",
+        type=Path,
+        default=Path("policies/dsac-safe.pt"),
+        help="policy trained with r_safe (SDSAC, DSAC with safety evaluation; %(default)s)",
+    )
+    parser.add_argument(
+        "--policy-nosafe",
+        type=Path,
+        default=Path("policies/dsac-nosafe.pt"),
+        help="policy trained without r_safe (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--out", type=Path, default=Path("eval"), help="output directory (default: %(default)s)"
+    )
 
 
 def _positive(text: str) -> int:
