@@ -127,24 +127,35 @@ class TrialLog:
         out.mkdir(parents=True, exist_ok=True)
         saved = out / SETTINGS_FILE
         if saved.exists():
-            previous = json.loads(saved.read_text())
-            mine = settings.comparable()
-            for key, value in mine.items():
+            previous = _read_json(saved)
+            for key, value in settings.comparable().items():
                 if previous.get(key) != value:
                     raise EvalError(
                         f"{out}: holds trials with another {key} ({previous.get(key)!r}); "
                         "use another --out"
                     )
         saved.write_text(json.dumps(asdict(settings), indent=2) + "\n")
-        self.results = [TrialResult(**json.loads(line)) for line in self._lines()]
+        self.results = self._read_trials(out / TRIALS_FILE)
 
-    def _lines(self) -> Iterator[str]:
-        path = self.out / TRIALS_FILE
+    @staticmethod
+    def _read_trials(path: Path) -> list[TrialResult]:
+        """The logged trials. A last line without its newline is the trial a killed evaluation
+        was writing: it is cut off (and will run again); any other bad line is an error."""
         if not path.exists():
-            return
-        for line in path.read_text().splitlines():
-            if line.strip():
-                yield line
+            return []
+        text = path.read_text()
+        if text and not text.endswith("\n"):
+            text = text[: text.rfind("\n") + 1]
+            path.write_text(text)
+        results = []
+        for n, line in enumerate(text.splitlines(), start=1):
+            if not line.strip():
+                continue
+            try:
+                results.append(TrialResult(**json.loads(line)))
+            except (ValueError, TypeError):
+                raise EvalError(f"{path}:{n}: not a trial record; use another --out") from None
+        return results
 
     def done(self) -> set[tuple[str, int]]:
         return {(r.method, r.seed) for r in self.results}
@@ -153,6 +164,16 @@ class TrialLog:
         with open(self.out / TRIALS_FILE, "a") as f:
             f.write(json.dumps(result) + "\n")
         self.results.append(TrialResult(**result))
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except ValueError:
+        data = None
+    if not isinstance(data, dict):
+        raise EvalError(f"{path}: not an evaluation's settings; use another --out")
+    return data
 
 
 def pending_tasks(settings: EvalSettings, trials: int, done: set[tuple[str, int]]) -> list:

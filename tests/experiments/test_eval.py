@@ -118,3 +118,36 @@ def test_all_methods_by_default():
         "sdsac-0.1", "sdsac-0.3", "sdsac-0.5", "sdsac-0.9", "dsac-safe", "dsac-nosafe",
         "gap-acceptance",
     ]  # fmt: skip
+
+
+def test_a_half_written_last_trial_is_cut_off_and_runs_again(tmp_path, policies):
+    settings = make_settings(["gap-acceptance"], "sparse", 0, policies)
+    log = TrialLog(tmp_path / "out", settings)
+    run_trials(settings, 2, 1, log)
+    path = tmp_path / "out" / "trials.jsonl"
+    whole = path.read_text()
+    path.write_text(whole + whole.splitlines()[0][:40])  # kill -9 in the middle of a write
+    again = TrialLog(tmp_path / "out", settings)
+    assert len(again.results) == 2 and path.read_text() == whole
+    run_trials(settings, 3, 1, again)
+    assert [r["seed"] for r in lines(path)] == [0, 1, 2]
+
+
+@pytest.mark.parametrize(
+    "name, content, message",
+    [
+        ("trials.jsonl", '{"method": "gap-acceptance"}\n', "trials.jsonl:1: not a trial record"),
+        ("trials.jsonl", "garbage\n", "trials.jsonl:1: not a trial record"),
+        ("settings.json", "{not json", "not an evaluation's settings"),
+    ],
+)
+def test_a_damaged_output_directory_is_one_line_and_exit_2(
+    tmp_path, policies, capsys, name, content, message
+):
+    out = tmp_path / "e"
+    out.mkdir()
+    (out / name).write_text(content)
+    argv = ["eval", "--out", str(out), "--methods", "gap-acceptance"]
+    assert main([*argv, "--policy-safe", str(policies["safe"])]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
