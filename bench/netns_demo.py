@@ -51,6 +51,8 @@ REFUSAL_TIMEOUT_MS, MEMBER_TIMEOUT_MS = 1500, 10_000
 # in), which shows that the router was listening all along.
 JOIN_ATTEMPTS = ("a certificate from another CA", "no certificate", "no TLS", "our certificate")
 MEMBER = JOIN_ATTEMPTS[-1]
+UNBOUNDED_UPDATES = 10**9
+EXIT_INTERRUPTED = 130  # pabal-launch after SIGINT, with a final checkpoint
 MAKE_CERTS = Path(__file__).resolve().parents[1] / "deploy" / "make-certs.sh"
 
 
@@ -201,6 +203,8 @@ class Report:
 
     namespaces: list[str] = field(default_factory=list)
     exit_codes: dict[str, int | None] = field(default_factory=dict)
+    stopped: bool = False  # the demo stopped the run (Ctrl-C's exit code) instead of its budget
+    signalled: set[str] = field(default_factory=set)  # nodes sent SIGINT
     snapshots: list[dict[str, Any]] = field(default_factory=list)
     # role:index -> the namespace its process ran in, as seen from /proc.
     placed: dict[str, str | None] = field(default_factory=dict)
@@ -230,7 +234,9 @@ class Report:
     def problems(self, updates: int) -> list[str]:
         """Everything that contradicts `weights advanced and transitions arrived`."""
         found = [
-            f"{node} exited with {code}" for node, code in self.exit_codes.items() if code != 0
+            f"{node} exited with {code}"
+            for node, code in self.exit_codes.items()
+            if code != (EXIT_INTERRUPTED if self.stopped else 0)
         ]
         expected = {"owner:0": 0, "buffer:0": 0, "learner:0": 0, "actor:0": 1, "actor:1": 2}
         for proc, i in expected.items():
@@ -344,7 +350,10 @@ def run_demo(
     try:
         certs = make_certs(out / "certs") if tls else None
         rogue = make_certs(out / "rogue-certs") if tls else None
-        cfg = cluster_config(updates, certs)
+        # With TLS the run must outlast the stranger's attempts (the last, with a member's
+        # certificate, shows the router was listening): it gets no budget of its own, and the
+        # demo stops it once the stranger is done and the owner has made `updates` updates.
+        cfg = cluster_config(updates if not tls else UNBOUNDED_UPDATES, certs)
         config.write_text(yaml.safe_dump(cfg, sort_keys=False))
         launchers[LEADER] = _start_node(ns, 0, config, out)
         probe_argv = [sys.executable, str(Path(__file__).resolve()), "probe"]
@@ -369,6 +378,9 @@ def run_demo(
             actors_up = all(_running(snapshot["beats"], f"actor:{i}") for i in (0, 1))
             if certs is not None and rogue is not None and stranger is None and actors_up:
                 stranger = _start_stranger(ns, certs, rogue)
+            stranger_done = stranger is not None and stranger.poll() is not None
+            if stranger_done and report.final("owner:0", "updates") >= updates:
+                _stop_in_order(launchers, report)
             if all(p.poll() is not None for p in launchers.values()):
                 break
             if time.monotonic() - started > timeout_s:
@@ -397,6 +409,18 @@ def run_demo(
         report.seconds = time.monotonic() - started
     report.checkpoint_version = _final_checkpoint(out / LEADER / RUN_NAME / "checkpoints")
     return report
+
+
+def _stop_in_order(launchers: dict[str, subprocess.Popen], report: Report) -> None:
+    """SIGINT the actor nodes, then, once they are gone, the leader (which writes the final
+    checkpoint); called on every probe snapshot until all have exited, signalling each once."""
+    report.stopped = True
+    actors = [node for node in launchers if node != LEADER]
+    alive = [node for node in actors if launchers[node].poll() is None]
+    for node in alive or [LEADER]:
+        if node not in report.signalled:
+            launchers[node].send_signal(signal.SIGINT)
+            report.signalled.add(node)
 
 
 def _running(beats: dict[str, dict[str, Any]], proc: str) -> bool:
