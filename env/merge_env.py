@@ -34,10 +34,22 @@ from pabal.env.observation import (
     OBS_HIGH,
     OBS_LOW,
     SENSING_RANGE,
+    TASK_OBS_HIGH,
+    TASK_OBS_LOW,
     build_observation,
     fill_slots,
+    lane_end_distance,
 )
-from pabal.env.reward import Outcome, RewardTerms, RewardWeights, nearest_clearance, step_reward
+from pabal.env.reward import (
+    READINGS,
+    Outcome,
+    Reading,
+    RewardTerms,
+    RewardWeights,
+    default_weights,
+    nearest_clearance,
+    step_reward,
+)
 from pabal.env.sim import BACKENDS, SumoError, SumoSession
 from pabal.env.traffic import (
     EGO_TYPE,
@@ -58,6 +70,9 @@ _CMD_GET_VEHICLE_VARIABLE, _VAR_SPEED, _VAR_POSITION, _VAR_ANGLE = 0xA4, 0x40, 0
 (_A_LOW, _D_LOW), (_A_HIGH, _D_HIGH) = ACTION_LOW.tolist(), ACTION_HIGH.tolist()
 # Initial ego state on the ramp: distance along it (m), offset (m), heading error (rad), speed (m/s)
 _INIT_LOW, _INIT_HIGH = np.array([5.0, -0.3, -0.05, 10.0]), np.array([20.0, 0.3, 0.05, 20.0])
+# A settled merge (task reading): the centre this close to a mainline lane's centreline (the
+# body then lies inside that lane), sideways speed below this, for SUCCESS_HOLD steps.
+SETTLED_OFFSET, SETTLED_LATERAL_SPEED, SUCCESS_HOLD = 0.9, 1.0, 5
 
 
 class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -68,6 +83,12 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         lane_rates: explicit arrival rates per mainline lane (veh/s, rightmost first);
             overrides `density`.
         safety_reward: include r_safe (False: the paper's "without safety evaluation" ablation).
+        reading: "task" (default) or "paper": which reading of the paper's reward, state,
+            success and timeout (docs/env.md, "Two readings"). "paper" is the literal one: 56-dim
+            state, Table 1 in raw units, success on the first step inside the mainline, the
+            timeout a truncation; "task" adds the lane-end distance to the state, makes r_safe
+            a penalty and r_comfort unit-free, asks a merge to settle in a lane for 0.5 s, and
+            ends the episode at the timeout as the failure it is scored as.
         render_mode: None, "rgb_array" (top-down image) or "human" (sumo-gui via TraCI; needs
             a display).
         time_limit: episode length in simulated seconds before truncation (the paper: 30 s).
@@ -92,6 +113,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         safety_reward: bool = True,
         render_mode: str | None = None,
         *,
+        reading: Reading = "task",
         time_limit: float = 30.0,
         success_heading: float = 0.1,
         reward_weights: RewardWeights | None = None,
@@ -107,13 +129,17 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
         if render_mode == "human" and not os.environ.get("DISPLAY"):
             raise SumoError("render_mode='human' runs sumo-gui and needs a display ($DISPLAY)")
+        if reading not in READINGS:
+            raise ValueError(f"reading must be one of {READINGS}, got {reading!r}")
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         self.render_mode = render_mode
         self.geometry = geometry or RoadGeometry()
         self.rates = resolve_rates(density, lane_rates, self.geometry.main_lanes)
         self.safety_reward = safety_reward
-        self.weights = reward_weights or RewardWeights()
+        self.reading = reading
+        self.weights = reward_weights or default_weights(reading)
+        self.success_hold = SUCCESS_HOLD if reading == "task" else 1
         self.fleet = tuple(fleet or FLEET)
         self.start_speed = start_speed or StartSpeed()
         self.params = BicycleParams()
@@ -122,7 +148,8 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         self.warmup_steps = round(warmup_time / self.params.dt)
         self.lateral_resolution = lateral_resolution
         self.ego_length, self.ego_width = EGO_TYPE.length, EGO_TYPE.width
-        self.observation_space = gym.spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
+        low, high = (TASK_OBS_LOW, TASK_OBS_HIGH) if reading == "task" else (OBS_LOW, OBS_HIGH)
+        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
         self.action_space = gym.spaces.Box(
             ACTION_LOW.astype(np.float32), ACTION_HIGH.astype(np.float32), dtype=np.float32
         )
@@ -144,6 +171,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         self._lanes: list[int] = []
         self._outcome = Outcome.RUNNING
         self._steps = 0
+        self._settled = 0  # consecutive steps of a settled merge
         self._distance = 0.0
         self._episode_over = True
 
@@ -268,7 +296,8 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         return np.array([x, y, g.ramp_angle + heading, speed])
 
     def _check_outcome(self, ego: Sequence[float]) -> Outcome:
-        """Collision first, then leaving the road, then success, then the timeout."""
+        """Collision first, then leaving the road, then success, then the timeout. Success is
+        `success_hold` consecutive steps of `_merged` (one in the paper's reading)."""
         g = self.geometry
         x, y, phi, _ = ego
         if colliding(ego, self.ego_length, self.ego_width, self._rows) >= 0:
@@ -279,13 +308,29 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             if any(cx >= g.accel_end_x and cy < g.main_right_y for cx, cy in outside):
                 return Outcome.ACCEL_LANE_END
             return Outcome.OFF_ROAD
-        merged = ramp_coords(g, x, y)[0] >= g.ramp_length
-        on_main = min(cy for _, cy in corners) >= g.main_right_y
-        if merged and on_main and abs(math.remainder(phi, math.tau)) <= self.success_heading:
+        self._settled = self._settled + 1 if self._merged(ego, corners) else 0
+        if self._settled >= self.success_hold:
             return Outcome.SUCCESS
         if self._steps >= self.max_steps:
             return Outcome.TIMEOUT
         return Outcome.RUNNING
+
+    def _merged(self, ego: Sequence[float], corners: Sequence[tuple[float, float]]) -> bool:
+        """Past the junction, every corner on the mainline and heading along it; in the task
+        reading also near a lane's centreline and hardly moving sideways."""
+        g = self.geometry
+        x, y, phi, v = ego
+        heading = math.remainder(phi, math.tau)
+        if ramp_coords(g, x, y)[0] < g.ramp_length or abs(heading) > self.success_heading:
+            return False
+        if min(cy for _, cy in corners) < g.main_right_y:
+            return False
+        if self.reading == "paper":
+            return True
+        lane = lane_of(g, y)
+        offset = y - g.lane_center_y(lane)
+        sideways = abs(v * math.sin(heading))
+        return lane >= 1 and abs(offset) <= SETTLED_OFFSET and sideways <= SETTLED_LATERAL_SPEED
 
     def _observe(
         self, ego: Sequence[float], outcome: Outcome, prev_phi: float, action: Sequence[float]
@@ -295,6 +340,8 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         pos = road_position(g, x, y, phi)
         slots = fill_slots(x, pos.lane, g.main_lanes, rows, self._lanes)
         obs = build_observation(pos, ego, self.ego_length, self.ego_width, rows, slots)
+        if self.reading == "task":
+            obs = np.append(obs, np.float32(lane_end_distance(g.accel_end_x, x)))
         seen = [(rows[j][0] - x, rows[j][1] - y, rows[j][4], rows[j][5]) for j in slots if j >= 0]
         d_v, d_safe = nearest_clearance(seen, self.ego_length, self.ego_width)
         terms = step_reward(
@@ -310,6 +357,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             steer=action[1],
             accel=action[0],
             safety=self.safety_reward,
+            reading=self.reading,
         )
         return obs, terms, pos.lane
 
@@ -358,7 +406,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         except Exception as err:
             self._needs_reload = True
             raise SumoError(f"SUMO failed during reset: {err}") from err
-        self._steps, self._distance = 0, 0.0
+        self._steps, self._settled, self._distance = 0, 0, 0.0
         self._outcome = Outcome.RUNNING
         self._episode_over = False
         ego = self._ego.tolist()
@@ -416,8 +464,9 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             self._needs_reload = self._episode_over = True
             raise SumoError(f"SUMO failed during step {self._steps}: {err}") from err
         obs, terms, lane = self._observe(ego, self._outcome, float(prev[2]), clipped)
-        terminated = self._outcome not in (Outcome.RUNNING, Outcome.TIMEOUT)
-        truncated = self._outcome is Outcome.TIMEOUT
+        timeout = self._outcome is Outcome.TIMEOUT
+        truncated = timeout and self.reading == "paper"
+        terminated = self._outcome is not Outcome.RUNNING and not truncated
         self._episode_over = terminated or truncated
         return obs, terms.total, terminated, truncated, self._info(terms, lane)
 

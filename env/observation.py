@@ -8,6 +8,10 @@ Slots, in order: leader and follower in the ego's lane, in the lane to its left,
 its right, then the second leader and second follower in the lane to its left (on the ramp and
 the acceleration lane that is the target lane, so the policy sees three candidate gaps there).
 On the ramp the ego's lane is the cross-section's lane 0, so its left lane is mainline lane 1.
+
+The task reading (the env's default) appends one element, index 56: how far the ego's centre
+is from the end of the acceleration lane, along the mainline. The paper's 56 elements tell
+nothing of it (d_m is constant along the lane), so the lane's end could not be seen.
 """
 
 from __future__ import annotations
@@ -36,6 +40,17 @@ _SLOT_LOW = [0.0, -_PI, 0.0, 0.0, -1.0, -8.0]
 _SLOT_HIGH = [4.0, _PI, 2.0, 4.0, 1.0, 8.0]
 OBS_LOW = np.array(_EGO_LOW + _SLOT_LOW * N_SLOTS, dtype=np.float32)
 OBS_HIGH = np.array(_EGO_HIGH + _SLOT_HIGH * N_SLOTS, dtype=np.float32)
+
+LANE_END_SCALE = 100.0  # m, for the lane-end distance (index 56, task reading)
+LANE_END_LOW, LANE_END_HIGH = -1.0, 3.0
+TASK_OBS_LOW = np.append(OBS_LOW, np.float32(LANE_END_LOW))
+TASK_OBS_HIGH = np.append(OBS_HIGH, np.float32(LANE_END_HIGH))
+
+
+def lane_end_distance(accel_end_x: float, x: float) -> float:
+    """Scaled, clipped (accel_end_x - x): 2 at the ramp's start, 0 at the lane's end."""
+    return min(max((accel_end_x - x) / LANE_END_SCALE, LANE_END_LOW), LANE_END_HIGH)
+
 
 _PADDING = np.zeros(OBS_DIM)
 _PADDING[EGO_DIM + 4 :: 2 * SLOT_DIM] = 1.0  # leader slots: a phantom at +SENSING_RANGE

@@ -1,7 +1,20 @@
 """The paper's reward (Section "Reward function", Table 1) as pure functions of plain numbers.
 
-r_g = +1000 on success, -200 on failure (collision, leaving the road, the end of the
-acceleration lane, or the 30 s timeout), otherwise
+Two readings of Table 1 (docs/env.md, "Reward", measures both):
+
+* "paper", the literal one: r_g = +1000 on success, -200 on any failure (collision, leaving
+  the road, the end of the acceleration lane, the 30 s timeout), otherwise r below with raw
+  units everywhere.
+* "task", the default: the same terms and weights, with r_task, r_safe and r_comfort on the
+  quantities as the networks see them (lengths divided by the observation's scales, actions by
+  their bounds; r_efficiency stays in m/s, since it is what makes standing still cost), so that
+  the step rewards of an episode stay below the terminal ones (in raw units a clean merge
+  collects about -700, more than its discounted +1000); r_safe a penalty only (the literal
+  r_safe minus its value when nothing is near: an empty road paid +21 per step, which made not
+  merging worth as much as merging); and failures that cost more than any run of step rewards
+  before them (`TASK_WEIGHTS`).
+
+The step reward is
     r = r_safe + r_task + r_efficiency + r_comfort
     r_safe       = k_s (d_safe - d_v)                                    eq. (r_safe)
     r_task       = k_t1 d_m^2 + k_t2 phi_e^2 + k_t3 d_c^2                 eq. (r_task)
@@ -27,7 +40,15 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
-from typing import NamedTuple
+from typing import Literal, NamedTuple
+
+from pabal.shield.dynamics import ACTION_HIGH
+
+Reading = Literal["task", "paper"]
+READINGS: tuple[Reading, ...] = ("task", "paper")
+ACCEL_MAX, STEER_MAX = (float(v) for v in ACTION_HIGH)  # the action bounds r_comfort divides by
+# The task reading's units (env/observation.py's scales): m per unit of d_m and d_v; of d_c.
+LANE_SCALE, OFFSET_SCALE = 3.75, 1.875
 
 
 class Outcome(Enum):
@@ -57,8 +78,19 @@ class RewardWeights:
     k_c2: float = -15.0
     k_c3: float = -15.0
     success: float = 1000.0
-    failure: float = -200.0
+    failure: float = -200.0  # leaving the road, the end of the acceleration lane, the timeout
+    collision: float = -200.0
     d_v_cap: float = 10.0
+
+
+# The task reading's terminal rewards: a collision costs as much as a success pays, the other
+# failures half of it, so that no sequence of step rewards before a failure outweighs a merge
+# (docs/env.md, "Reward", has the scripted drivers' returns that fixed these).
+TASK_WEIGHTS = RewardWeights(failure=-1000.0, collision=-1000.0)
+
+
+def default_weights(reading: Reading) -> RewardWeights:
+    return TASK_WEIGHTS if reading == "task" else RewardWeights()
 
 
 class RewardTerms(NamedTuple):
@@ -117,14 +149,26 @@ def step_reward(
     steer: float,
     accel: float,
     safety: bool = True,
+    reading: Reading = "task",
 ) -> RewardTerms:
     """Reward of one step; `safety=False` drops r_safe (the paper's ablation)."""
     if outcome is Outcome.SUCCESS:
         return RewardTerms(0.0, 0.0, 0.0, 0.0, w.success)
+    if outcome is Outcome.COLLISION:
+        return RewardTerms(0.0, 0.0, 0.0, 0.0, w.collision)
     if outcome.failed:
         return RewardTerms(0.0, 0.0, 0.0, 0.0, w.failure)
-    safe = w.k_s * (d_safe - min(d_v, w.d_v_cap)) if safety else 0.0
-    task = w.k_t1 * d_m**2 + w.k_t2 * heading**2 + w.k_t3 * d_c**2
+    near = min(d_v, w.d_v_cap)
+    if reading == "paper":
+        safe = w.k_s * (d_safe - near) if safety else 0.0
+        task = w.k_t1 * d_m**2 + w.k_t2 * heading**2 + w.k_t3 * d_c**2
+        efficiency = w.k_e * (speed - w.v_exp)
+        comfort = w.k_c1 * yaw_rate**2 + w.k_c2 * steer**2 + w.k_c3 * accel**2
+        return RewardTerms(safe, task, efficiency, comfort, 0.0)
+    safe = w.k_s * (w.d_v_cap - near) / LANE_SCALE if safety else 0.0
+    m, c = d_m / LANE_SCALE, d_c / OFFSET_SCALE
+    task = w.k_t1 * m**2 + w.k_t2 * heading**2 + w.k_t3 * c**2
     efficiency = w.k_e * (speed - w.v_exp)
-    comfort = w.k_c1 * yaw_rate**2 + w.k_c2 * steer**2 + w.k_c3 * accel**2
+    steer_n, accel_n = steer / STEER_MAX, accel / ACCEL_MAX
+    comfort = w.k_c1 * yaw_rate**2 + w.k_c2 * steer_n**2 + w.k_c3 * accel_n**2
     return RewardTerms(safe, task, efficiency, comfort, 0.0)

@@ -147,5 +147,5 @@ def build_evaluator(cfg: TrainConfig, env: gym.Env, transport: Transport) -> Eva
         transport,
         episodes=cfg.eval.episodes,
         best_of=cfg.eval.best_of,
-        seed=cfg.run.seed + 10_000_000,
+        seed=cfg.eval.first_seed,
     )

@@ -71,8 +71,10 @@ class AlgoConfig(Strict):
     init_alpha: float = Field(default=1.0, gt=0)
     # Target entropy; None means -|A|.
     target_entropy: float | None = None
-    # Floor of the critic's standard deviation, which keeps the loss's 1/sigma^2 finite.
-    min_std: float = Field(default=0.1, gt=0)
+    # Floor of the critic's standard deviation, which keeps the loss's 1/sigma^2 finite. DSAC-v1
+    # clamps log sigma at -0.1 (sigma >= 0.905); a floor of 0.1 let terminal transitions, whose
+    # sigma collapses, weigh up to 100x more than the rest in the mean's 1/sigma^2 term.
+    min_std: float = Field(default=0.9, gt=0)
     # bf16 autocast on the learner's forward passes (CPU AMX or CUDA); weights stay fp32.
     precision: Literal["fp32", "bf16"] = "fp32"
 
@@ -134,6 +136,10 @@ class EvalConfig(Strict):
     interval_updates: int = Field(default=20_000, ge=1)
     episodes: int = Field(default=5, ge=1)
     best_of: int = Field(default=3, ge=1)
+    # Every evaluation runs the scenes reset(seed=first_seed + i), i < episodes: one fixed
+    # validation set, disjoint from `pabal eval`'s scenes (0 upwards, Table 3), so curves compare
+    # like with like and a policy can be chosen on it without touching the test scenes.
+    first_seed: int = Field(default=1_000_000, ge=0)
 
     @model_validator(mode="after")
     def _best_of_at_most_episodes(self) -> EvalConfig:

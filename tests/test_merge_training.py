@@ -41,7 +41,7 @@ def test_merge_env_single_process_training(tmp_path):
     finally:
         trainer.close()
     assert summary.env_steps == 400 and summary.updates >= 250 and summary.episodes >= 1
-    assert trainer.actor.env.observation_space.shape == (56,)
+    assert trainer.actor.env.observation_space.shape == (57,)
     outcomes = {o for e in summary.evaluations for o in e.outcomes}
     allowed = {"success", "collision", "off_road", "accel_lane_end", "timeout"}
     assert outcomes and outcomes <= allowed, outcomes

@@ -103,7 +103,7 @@ class Gradients:
 
     version: int
     critic: torch.Tensor
-    # Present every `delay` versions: the policy and temperature move together (Algorithm 1).
+    # Present every `delay` steps: the policy and temperature move together (Algorithm 1).
     policy: torch.Tensor | None
     log_alpha: torch.Tensor | None
     batch_mean_std: torch.Tensor
@@ -111,11 +111,20 @@ class Gradients:
 
 
 def compute_gradients(
-    model: DSACModel, batch: Batch, generator: torch.Generator | None = None
+    model: DSACModel,
+    batch: Batch,
+    generator: torch.Generator | None = None,
+    step: int | None = None,
 ) -> Gradients:
-    """A learner's step: the gradients of J_Z, J_actor and J(alpha) on one batch."""
+    """A learner's step: the gradients of J_Z, J_actor and J(alpha) on one batch.
+
+    The policy and alpha gradients come with every `delay`-th `step`: the caller's own count of
+    gradients (the model's version by default). A learner counts its own, because the versions
+    it receives skip: with several learners or a publish interval above one, every version a
+    learner sees could be a multiple of the delay, and the delay would never apply.
+    """
     cfg = model.cfg
-    update_policy = model.version % cfg.delay == 0
+    update_policy = (model.version if step is None else step) % cfg.delay == 0
     for g in ("critic", "policy", "log_alpha"):
         model.flat[g].zero_grad()
     with _autocast(model, cfg):

@@ -167,11 +167,11 @@ def _env_kwargs(trained: dict[str, Any], density: str) -> dict[str, Any]:
 
 
 def _check_fits(policy: PolicyFile, env: gym.Env) -> None:
-    obs_dim = policy.policy.net[0].in_features
     want = env.observation_space.shape[0]
-    if obs_dim != want:
+    if not policy.fits(want):
         raise DemoError(
-            f"{policy.path}: the policy takes {obs_dim} observations, {pabal.env.ENV_ID} has {want}"
+            f"{policy.path}: the policy takes {policy.obs_dim} observations, "
+            f"{pabal.env.ENV_ID} has {want}"
         )
 
 

@@ -22,6 +22,7 @@ from pabal.algo.networks import ACTIVATIONS, TanhGaussianPolicy
 from pabal.builder import build_policy, make_env
 from pabal.checkpoint import CheckpointError, load_latest
 from pabal.config import ConfigError, load_config
+from pabal.env.observation import OBS_DIM
 from pabal.experiments.numpy_policy import NumpyPolicy
 from pabal.monitor.summary import summarize
 from pabal.roles.policy_copy import load_policy
@@ -42,9 +43,18 @@ class PolicyFile:
     trained: dict[str, Any]
     fast: NumpyPolicy
 
+    @property
+    def obs_dim(self) -> int:
+        return self.policy.net[0].in_features
+
+    def fits(self, obs_dim: int) -> bool:
+        """Whether the policy can drive an env with `obs_dim` observations: the same size, or a
+        policy of the paper's 56-element state in the task reading, whose state starts with it."""
+        return obs_dim == self.obs_dim or (self.obs_dim == OBS_DIM and obs_dim > OBS_DIM)
+
     def mean_action(self, obs: np.ndarray) -> np.ndarray:
         """E[pi(a|s)]: the deterministic action of evaluation and online application."""
-        return self.fast.mean_action(obs)
+        return self.fast.mean_action(obs[..., : self.obs_dim])
 
 
 def export_policy(run_dir: Path, out: Path) -> Path:

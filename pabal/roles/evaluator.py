@@ -15,7 +15,7 @@ from pabal.roles.policy_copy import PolicyCopy
 from pabal.transport.base import Channel, Transport
 
 # Outcomes the merge env reports, in display order; others follow alphabetically.
-NAMED_OUTCOMES = ("success", "collision", "timeout")
+NAMED_OUTCOMES = ("success", "collision", "accel_lane_end", "off_road", "timeout")
 
 
 def outcome_rates(outcomes: Iterable[str]) -> dict[str, float]:
@@ -78,12 +78,11 @@ class EvaluatorRole:
         return self.copy.rejected
 
     def evaluate(self, env_steps: int) -> EvalMessage:
-        """Evaluate the newest weights received; seeds differ per evaluation, fixed per run."""
+        """Evaluate the newest weights received on the validation scenes seed, seed + 1, ..."""
         self.update()
         returns, outcomes = [], []
         for episode in range(self.episodes):
-            seed = self.seed + 10_000 * self.evaluations + episode
-            total, outcome = self._run_episode(seed)
+            total, outcome = self._run_episode(self.seed + episode)
             returns.append(total)
             outcomes.append(outcome)
         self.evaluations += 1

@@ -81,7 +81,9 @@ class LearnerRole:
         if not self._fits(batch):
             self.rejected += 1
             return False
-        grads = compute_gradients(self.model, self._to_torch(batch), self.generator)
+        grads = compute_gradients(
+            self.model, self._to_torch(batch), self.generator, step=self.steps
+        )
         self.transport.publish(Channel.GRADIENTS, self._message(grads))
         self._on_version = (weights, count + 1)
         self._last_gradient_at = time.monotonic()

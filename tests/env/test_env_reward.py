@@ -1,10 +1,11 @@
-"""The paper's reward terms on constructed numbers (no SUMO)."""
+"""The reward's two readings on constructed numbers (no SUMO)."""
 
 import math
 
 import pytest
 
 from pabal.env.reward import (
+    TASK_WEIGHTS,
     Outcome,
     RewardWeights,
     circle_radius,
@@ -24,7 +25,9 @@ RUNNING = dict(
     yaw_rate=0.0,
     steer=0.0,
     accel=0.0,
+    reading="paper",
 )
+TASK = {**RUNNING, "reading": "task"}
 
 
 def test_weights_are_table_1():
@@ -81,6 +84,42 @@ def test_terminal_rewards_replace_step_terms(outcome, value):
     t = step_reward(W, **{**RUNNING, "outcome": outcome, "d_m": 3.0, "accel": 3.0})
     assert t.total == value
     assert (t.safe, t.task, t.efficiency, t.comfort) == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_task_safety_term_is_a_penalty_within_the_cap():
+    far = step_reward(TASK_WEIGHTS, **{**TASK, "d_v": math.inf}).safe
+    at_cap = step_reward(TASK_WEIGHTS, **{**TASK, "d_v": TASK_WEIGHTS.d_v_cap}).safe
+    assert far == at_cap == 0.0
+    near = step_reward(TASK_WEIGHTS, **{**TASK, "d_v": 3.75}).safe
+    assert near == pytest.approx(-3 * (10.0 - 3.75) / 3.75)
+    # the literal term minus its value with nothing near, in lane widths
+    literal = step_reward(W, **{**RUNNING, "d_v": 3.75}).safe
+    literal_far = step_reward(W, **{**RUNNING, "d_v": math.inf}).safe
+    assert near == pytest.approx((literal - literal_far) / 3.75)
+
+
+def test_task_terms_on_the_networks_scales():
+    t = step_reward(
+        TASK_WEIGHTS, **{**TASK, "d_m": 3.75, "heading": 0.1, "d_c": 1.875, "speed": 50.0}
+    )
+    assert t.task == pytest.approx(-1 - 20 * 0.01 - 20)
+    assert t.efficiency == pytest.approx(0.5 * 35.0)  # m/s, as in the paper's reading
+    c = step_reward(TASK_WEIGHTS, **{**TASK, "yaw_rate": 0.2, "steer": 0.35, "accel": -3.0})
+    assert c.comfort == pytest.approx(-15 * (0.04 + 0.25 + 1.0))
+
+
+@pytest.mark.parametrize(
+    ("outcome", "value"),
+    [
+        (Outcome.SUCCESS, 1000.0),
+        (Outcome.COLLISION, -1000.0),
+        (Outcome.OFF_ROAD, -1000.0),
+        (Outcome.ACCEL_LANE_END, -1000.0),
+        (Outcome.TIMEOUT, -1000.0),
+    ],
+)
+def test_task_terminal_rewards(outcome, value):
+    assert step_reward(TASK_WEIGHTS, **{**TASK, "outcome": outcome}).total == value
 
 
 def test_outcome_failed():

@@ -58,7 +58,10 @@ def test_registered_and_check_env():
 
 
 def test_spaces(env):
-    assert env.observation_space.shape == (56,) and env.observation_space.dtype == np.float32
+    assert env.observation_space.shape == (57,) and env.observation_space.dtype == np.float32
+    paper = OnRampMergeEnv(reading="paper")
+    assert paper.observation_space.shape == (56,)
+    paper.close()
     assert env.action_space.low.tolist() == pytest.approx([-3.0, -0.7])
     assert env.action_space.high.tolist() == pytest.approx([3.0, 0.7])
 
@@ -179,7 +182,7 @@ def test_success(empty_road):
 def test_no_success_with_a_steep_heading(empty_road):
     empty_road.reset(seed=0, options={"ego_state": [120.0, -12.5, 0.3, 10.0]})
     _, reward, _terminated, _, info = run(empty_road, [[0.0, 0.0]] * 80)
-    assert info["outcome"] == "off_road" and reward == -200.0  # crossed all lanes at 0.3 rad
+    assert info["outcome"] == "off_road" and reward == -1000.0  # crossed all lanes at 0.3 rad
 
 
 def test_collision_with_a_placed_truck(empty_road):
@@ -195,13 +198,13 @@ def test_collision_with_a_placed_truck(empty_road):
     assert len(others) == 1
     assert others[0, :2] == pytest.approx([truck_x, G.lane_center_y(1)], abs=0.5)
     _, reward, terminated, _, info = run(empty_road, [[0.0, 0.0]] * 30)
-    assert info["outcome"] == "collision" and terminated and reward == -200.0
+    assert info["outcome"] == "collision" and terminated and reward == -1000.0
 
 
 def test_end_of_the_acceleration_lane(empty_road):
     empty_road.reset(seed=0, options={"ego_state": [230.0, G.accel_center_y, 0.0, 20.0]})
     _, reward, terminated, _, info = run(empty_road, [[0.0, 0.0]] * 30)
-    assert info["outcome"] == "accel_lane_end" and terminated and reward == -200.0
+    assert info["outcome"] == "accel_lane_end" and terminated and reward == -1000.0
     assert info["ego_state"][0] + 2.4 >= G.accel_end_x
 
 
@@ -211,16 +214,25 @@ def test_off_road_from_the_ramp(empty_road):
     assert info["outcome"] == "off_road" and terminated
 
 
-def test_timeout_is_a_truncation(empty_road):
-    empty_road.reset(seed=0, options={"ego_state": [120.0, G.accel_center_y, 0.0, 0.0]})
-    steps = 0
-    while True:
-        _, reward, terminated, truncated, info = empty_road.step([-3.0, 0.0])
-        steps += 1
-        if terminated or truncated:
-            break
-    assert steps == 300 and truncated and not terminated
-    assert info["outcome"] == "timeout" and reward == -200.0
+@pytest.mark.parametrize(
+    ("reading", "truncation", "penalty"), [("task", False, -1000.0), ("paper", True, -200.0)]
+)
+def test_timeout_ends_the_episode_as_a_failure(reading, truncation, penalty):
+    """The task reading ends the episode at the timeout (a terminal failure, no bootstrap); the
+    paper's reading truncates it."""
+    e = OnRampMergeEnv(lane_rates=EMPTY, reading=reading)
+    try:
+        e.reset(seed=0, options={"ego_state": [120.0, G.accel_center_y, 0.0, 0.0]})
+        steps = 0
+        while True:
+            _, reward, terminated, truncated, info = e.step([-3.0, 0.0])
+            steps += 1
+            if terminated or truncated:
+                break
+    finally:
+        e.close()
+    assert steps == 300 and truncated == truncation and terminated != truncation
+    assert info["outcome"] == "timeout" and reward == penalty
 
 
 def test_safety_reward_flag():
@@ -371,7 +383,7 @@ def test_one_env_per_process_in_a_vector_env():
     envs = gym.vector.AsyncVectorEnv([lambda: gym.make(ENV_ID, density="sparse")] * 2)
     try:
         obs, _ = envs.reset(seed=[1, 2])
-        assert obs.shape == (2, 56)
+        assert obs.shape == (2, 57)
         for _ in range(5):
             obs, reward, *_ = envs.step(np.zeros((2, 2), dtype=np.float32))
         assert np.isfinite(reward).all() and not np.array_equal(obs[0], obs[1])
@@ -384,8 +396,47 @@ def test_distance_to_the_mainline_costs_only_from_the_junction(empty_road):
     start = G.ramp_point(10.0)
     empty_road.reset(seed=0, options={"ego_state": [*start, G.ramp_angle, 10.0]})
     *_, info = empty_road.step([0.0, 0.0])
-    assert info["reward_terms"]["task"] > -1.0  # on the centreline, aligned: d_m alone is -100
+    assert info["reward_terms"]["task"] > -0.1  # on the centreline, aligned: d_m alone is -7
     empty_road.reset(seed=0, options={"ego_state": [120.0, G.accel_center_y, 0.0, 10.0]})
     *_, info = empty_road.step([0.0, 0.0])
-    d_m = G.main_right_y - G.accel_center_y
-    assert info["reward_terms"]["task"] == pytest.approx(-(d_m**2), abs=0.5)
+    d_m = (G.main_right_y - G.accel_center_y) / G.lane_width
+    assert info["reward_terms"]["task"] == pytest.approx(-(d_m**2), abs=0.05)
+
+
+@pytest.mark.parametrize(("reading", "steps"), [("task", 5), ("paper", 1)])
+def test_success_needs_a_settled_hold_in_the_task_reading(reading, steps):
+    e = OnRampMergeEnv(lane_rates=EMPTY, reading=reading)
+    try:
+        e.reset(seed=0, options={"ego_state": [160.0, G.lane_center_y(1), 0.0, 20.0]})
+        n, terminated = 0, False
+        while not terminated and n < 10:
+            *_, terminated, _, info = e.step([0.0, 0.0])
+            n += 1
+    finally:
+        e.close()
+    assert info["outcome"] == "success" and n == steps
+
+
+def test_crossing_lanes_fast_is_no_success():
+    """Inside the mainline at 0.09 rad and 25 m/s (2.2 m/s sideways): the paper's reading scores
+    a success at once, the task reading waits for the ego to settle; it never does and leaves the
+    road."""
+    outcomes = {}
+    for reading in ("task", "paper"):
+        e = OnRampMergeEnv(lane_rates=EMPTY, reading=reading)
+        try:
+            e.reset(seed=0, options={"ego_state": [150.0, G.lane_center_y(1), 0.09, 25.0]})
+            *_, info = run(e, [[0.0, 0.0]] * 40)
+            outcomes[reading] = info["outcome"]
+        finally:
+            e.close()
+    assert outcomes == {"task": "off_road", "paper": "success"}
+
+
+def test_lane_end_distance_is_the_last_element(empty_road):
+    obs, _ = empty_road.reset(seed=0, options={"ego_state": [150.0, G.accel_center_y, 0.0, 10.0]})
+    assert obs[56] == pytest.approx((G.accel_end_x - 150.0) / 100.0)
+    obs, *_ = empty_road.step([0.0, 0.0])
+    assert obs[56] == pytest.approx((G.accel_end_x - 151.0) / 100.0, abs=1e-3)
+    start, _ = empty_road.reset(seed=0)
+    assert 1.8 < start[56] < 2.0  # on the ramp, about 190 m from the lane's end

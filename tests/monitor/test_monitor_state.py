@@ -205,7 +205,13 @@ def test_a_process_the_config_does_not_name_is_marked_unexpected():
 
 def test_outcome_rates():
     rates = outcome_rates(["success", "collision", "success", "off_road"])
-    assert rates == {"success": 0.5, "collision": 0.25, "timeout": 0.0, "off_road": 0.25}
+    assert rates == {
+        "success": 0.5,
+        "collision": 0.25,
+        "accel_lane_end": 0.0,
+        "off_road": 0.25,
+        "timeout": 0.0,
+    }
     assert outcome_rates(["", ""]) == {}
     assert outcome_metrics(["timeout"])["eval/timeout_rate"] == 1.0
 

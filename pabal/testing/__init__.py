@@ -1,0 +1,1 @@
+"""Harnesses for tests and benchmarks: scripted drivers and tiny configs."""
