@@ -50,6 +50,7 @@ class GapAcceptanceParams:
     lag_gap: float = 8.0
     lag_headway: float = 0.6
     lag_decel: float = 3.0
+    merge_accel: float = 2.5  # the ego's own acceleration during a merge, closing the speed gap
     abort_factor: float = 0.5  # abort while the lag gap is below this share of the critical one
     unseen_speed: float = 28.0
     sensing_range: float = SENSING_RANGE
@@ -62,7 +63,7 @@ class GapAcceptanceParams:
     headway: float = 1.2  # IDM T
     end_decel: float = 2.0  # deceleration of the braking profile to the lane's end
     end_gain: float = 2.0  # 1/s, how hard the speed is held to that profile
-    end_margin: float = 16.0  # m the front stops short of the end
+    end_margin: float = 18.0  # m the front stops short of the end: more than merge_room
     lookahead_time: float = 0.5  # s: pure pursuit lookahead per m/s of speed, keeping a lane
     merge_lookahead_time: float = 1.0  # s: the same during the lane change
     lookahead_min: float = 6.0
@@ -113,9 +114,12 @@ def critical_lead(v: float, v_lead: float, p: GapAcceptanceParams) -> float:
 
 
 def critical_lag(v: float, v_lag: float, p: GapAcceptanceParams) -> float:
-    """Smallest acceptable lag gap: a faster follower brakes at `lag_decel` to the ego's speed
-    and then keeps `lag_headway` behind it."""
-    return p.lag_gap + p.lag_headway * v_lag + max(0.0, v_lag - v) ** 2 / (2 * p.lag_decel)
+    """Smallest acceptable lag gap: a faster follower braking at `lag_decel` while the ego
+    accelerates at `merge_accel` sheds the speed difference, and then keeps `lag_headway`
+    behind it. (Counting only the follower's braking asked a slow ego for more than the sensing
+    range, so it never merged into a lane it saw empty, and timed out.)"""
+    closing = 2 * (p.lag_decel + p.merge_accel)
+    return p.lag_gap + p.lag_headway * v_lag + max(0.0, v_lag - v) ** 2 / closing
 
 
 def gap_acceptable(world: World, g: RoadGeometry, params: GapAcceptanceParams) -> bool:

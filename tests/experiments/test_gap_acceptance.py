@@ -19,6 +19,7 @@ from pabal.env.network import RoadGeometry
 from pabal.experiments.gap_acceptance import (
     GapAcceptanceController,
     GapAcceptanceParams,
+    critical_lag,
     gap_acceptable,
     lane_gaps,
 )
@@ -77,7 +78,13 @@ def test_unseen_follower_is_assumed_at_the_sensing_range():
     assert math.isinf(gaps.lead)
     assert gaps.lag == pytest.approx(P.sensing_range - 2.4)
     assert gaps.lag_speed == P.unseen_speed
-    assert not accepts(ego=(150.0, G.accel_center_y, 0.0, 0.0))  # from standstill: too fast
+    # From standstill the phantom closes in at 28 m/s while the ego accelerates at merge_accel:
+    # just acceptable, so a stopped ego still merges into a lane it sees empty ...
+    stopped = (150.0, G.accel_center_y, 0.0, 0.0)
+    assert accepts(ego=stopped)
+    assert critical_lag(0.0, P.unseen_speed, P) < gaps.lag
+    # ... but not in front of a real follower 60 m back at that speed.
+    assert not accepts(car(150.0 - 60.0, P.unseen_speed), ego=stopped)
 
 
 # --- the controller's decisions -----------------------------------------------------------------
