@@ -7,6 +7,7 @@ same object wherever it runs.
 from __future__ import annotations
 
 import importlib
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -148,4 +149,5 @@ def build_evaluator(cfg: TrainConfig, env: gym.Env, transport: Transport) -> Eva
         episodes=cfg.eval.episodes,
         best_of=cfg.eval.best_of,
         seed=cfg.eval.first_seed,
+        best_dir=Path(cfg.run.dir) / cfg.run.name / "checkpoints",
     )

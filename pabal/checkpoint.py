@@ -17,6 +17,7 @@ from typing import Any
 import torch
 
 MANIFEST = "latest.json"
+BEST = "best.pt"  # the policy that did best on the validation scenes (written by the evaluator)
 
 
 class CheckpointError(Exception):
@@ -50,6 +51,33 @@ def save_checkpoint(directory: Path, updates: int, state: dict[str, Any], keep: 
         ) from None
     _prune(directory, {e["file"] for e in history[:keep]})
     return path
+
+
+def save_best(directory: Path, state: dict[str, Any]) -> Path:
+    """Replace `best.pt` atomically (a crash leaves the previous best whole)."""
+    path = directory / BEST
+    tmp = path.with_suffix(".pt.tmp")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise CheckpointError(f"cannot write {path} ({exc.strerror or exc})") from None
+    return path
+
+
+def load_best(directory: Path) -> dict[str, Any]:
+    path = directory / BEST
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no best policy yet (written at an evaluation)") from None
+    except Exception as exc:
+        raise CheckpointError(f"{path}: unreadable ({type(exc).__name__}: {exc})"[:200]) from None
 
 
 def load_latest(directory: Path) -> dict[str, Any]:

@@ -1,7 +1,8 @@
 """`pabal curves`: Fig. 2, training curves over seeds from run directories.
 
-Each run contributes its evaluations (`eval/score`: the paper's mean of the best 3 of 5
-deterministic episodes) against updates; runs are grouped by whether they trained with r_safe.
+Each run contributes its evaluations against updates: `eval/score` (the paper's mean of the best
+3 of 5 deterministic episodes) and, where the env reports outcomes, `eval/success_rate` on the
+validation scenes, in a panel of its own; runs are grouped by whether they trained with r_safe.
 At each evaluation point the curve is the mean over the group's seeds and the band the 95%
 Student-t interval of that mean. The budget actually run is written on the figure.
 """
@@ -18,7 +19,12 @@ from pathlib import Path
 
 from scipy import stats as scipy_stats
 
-from pabal.monitor.summary import SummaryError, eval_points, read_config, read_rows, summarize
+from pabal.monitor.summary import SummaryError, read_config, read_rows, summarize
+
+METRICS = {  # metrics.csv name -> axis label; a metric no run wrote gets no panel
+    "eval/score": "mean return of the best 3 of 5 episodes",
+    "eval/success_rate": "success rate on the validation scenes",
+}
 
 
 class CurvesError(Exception):
@@ -28,6 +34,7 @@ class CurvesError(Exception):
 @dataclass(frozen=True)
 class Curve:
     label: str
+    metric: str
     runs: list[str]
     updates: list[int]
     mean: list[float]
@@ -56,11 +63,11 @@ def band(values: list[float]) -> tuple[float, float, float]:
     return mean, mean - half, mean + half
 
 
-def build_curve(label: str, run_dirs: list[Path]) -> Curve:
+def build_curve(label: str, run_dirs: list[Path], metric: str = "eval/score") -> Curve:
     per_run: list[dict[int, float]] = []
     for run in run_dirs:
         try:
-            per_run.append({p.updates: p.score for p in eval_points(read_rows(run))})
+            per_run.append({r.updates: r.value for r in read_rows(run) if r.name == metric})
         except SummaryError as exc:
             raise CurvesError(str(exc)) from None
     points = sorted({u for scores in per_run for u in scores})
@@ -70,6 +77,7 @@ def build_curve(label: str, run_dirs: list[Path]) -> Curve:
     walls = [s.wall_time_s for s in summaries if s.wall_time_s]
     return Curve(
         label=label,
+        metric=metric,
         runs=[str(r) for r in run_dirs],
         updates=points,
         mean=[b[0] for b in bands],
@@ -87,7 +95,12 @@ def build_curves(run_dirs: list[Path]) -> list[Curve]:
     groups: dict[str, list[Path]] = {}
     for run in run_dirs:
         groups.setdefault(group_label(run), []).append(run)
-    return [build_curve(label, runs) for label, runs in sorted(groups.items())]
+    curves = [
+        build_curve(label, runs, metric)
+        for metric in METRICS
+        for label, runs in sorted(groups.items())
+    ]
+    return [c for c in curves if c.updates or c.metric == "eval/score"]
 
 
 def plot_curves(curves: list[Curve], out: Path, note: str) -> Path:
@@ -96,17 +109,17 @@ def plot_curves(curves: list[Curve], out: Path, note: str) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    for c in curves:
-        (line,) = ax.plot(c.updates, c.mean, marker="o", ms=3, label=f"{c.label} ({len(c.runs)})")
-        ax.fill_between(c.updates, c.low, c.high, color=line.get_color(), alpha=0.2, lw=0)
-    ax.set(
-        xlabel="iterations (updates)",
-        ylabel="mean return of the best 3 of 5 episodes",
-        title="Training curves: mean over seeds, 95% confidence band",
-    )
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", title="variant (seeds)")
+    metrics = [m for m in METRICS if any(c.metric == m for c in curves)]
+    fig, axes = plt.subplots(1, len(metrics), figsize=(7.5 * len(metrics), 4.5), squeeze=False)
+    for ax, metric in zip(axes[0], metrics, strict=True):
+        for c in (c for c in curves if c.metric == metric):
+            label = f"{c.label} ({len(c.runs)})"
+            (line,) = ax.plot(c.updates, c.mean, marker="o", ms=3, label=label)
+            ax.fill_between(c.updates, c.low, c.high, color=line.get_color(), alpha=0.2, lw=0)
+        ax.set(xlabel="iterations (updates)", ylabel=METRICS[metric])
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", title="variant (seeds)")
+    fig.suptitle("Training curves: mean over seeds, 95% confidence band")
     fig.text(0.01, 0.01, note, fontsize=8, color="dimgrey")
     fig.tight_layout(rect=(0, 0.04, 1, 1))
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -141,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
     data = args.out.with_suffix(".json")
     data.write_text(json.dumps({"note": note, "curves": [asdict(c) for c in curves]}, indent=2))
     for c in curves:
-        last = f"{c.mean[-1]:.1f} [{c.low[-1]:.1f}, {c.high[-1]:.1f}]" if c.mean else "none"
-        print(f"{c.label}: {len(c.runs)} runs, last evaluation {last}")
+        last = f"{c.mean[-1]:.2f} [{c.low[-1]:.2f}, {c.high[-1]:.2f}]" if c.mean else "none"
+        print(f"{c.label}, {c.metric}: {len(c.runs)} runs, last evaluation {last}")
     print(f"wrote {png} and {data}")
     return 0

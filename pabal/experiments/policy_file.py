@@ -9,6 +9,7 @@ a `trained` record (run name, resolved config, updates, env steps, wall time, la
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import sys
 from dataclasses import dataclass
@@ -20,7 +21,7 @@ import torch
 
 from pabal.algo.networks import ACTIVATIONS, TanhGaussianPolicy
 from pabal.builder import build_policy, make_env
-from pabal.checkpoint import CheckpointError, load_latest
+from pabal.checkpoint import CheckpointError, load_best, load_latest
 from pabal.config import ConfigError, load_config
 from pabal.env.observation import OBS_DIM
 from pabal.experiments.numpy_policy import NumpyPolicy
@@ -57,14 +58,19 @@ class PolicyFile:
         return self.fast.mean_action(obs[..., : self.obs_dim])
 
 
-def export_policy(run_dir: Path, out: Path) -> Path:
-    """Write the policy of `run_dir`'s latest checkpoint to `out` (and `out`.json, readable)."""
+def export_policy(run_dir: Path, out: Path, best: bool = False) -> Path:
+    """Write the policy of `run_dir`'s latest checkpoint (`best`: the one that did best on the
+    validation scenes) to `out` (and `out`.json, readable)."""
     try:
         cfg = load_config(run_dir / "config.yaml")
         state = load_latest(run_dir / "checkpoints")
+        chosen = load_best(run_dir / "checkpoints") if best else None
     except (ConfigError, CheckpointError) as exc:
         raise PolicyFileError(f"{run_dir}: {exc}") from None
-    weights = state["owner"]["weights"]["policy"].float()
+    if chosen is None:
+        weights, version = state["owner"]["weights"]["policy"].float(), state["owner"]["version"]
+    else:
+        weights, version = chosen["policy"].float(), chosen["version"]
     summary = summarize(run_dir)
     env = make_env(cfg.env)  # only for its spaces: the merge env starts SUMO on reset
     try:
@@ -79,7 +85,17 @@ def export_policy(run_dir: Path, out: Path) -> Path:
         "mode": cfg.mode,
         "topology": cfg.topology.model_dump(),
         "seed": cfg.run.seed,
-        "updates": int(state["owner"]["version"]),
+        "updates": int(version),
+        "trained_updates": int(state["owner"]["version"]),
+        "selected": None
+        if chosen is None
+        else {
+            "on": f"validation scenes reset(seed={cfg.eval.first_seed} + i), i < "
+            f"{cfg.eval.episodes}",
+            "success_rate": float(chosen["success_rate"]),
+            "score": float(chosen["score"]),
+            "outcomes": dict(collections.Counter(chosen["outcomes"])),
+        },
         "env_steps": summary.env_steps,
         "wall_time_s": summary.wall_time_s,
         "sessions": summary.sessions,
@@ -153,11 +169,17 @@ def read_policy(path: str | Path) -> PolicyFile:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run_dir", type=Path, help="run directory, e.g. runs/merge-2core-safe")
     parser.add_argument("out", type=Path, help="policy file to write, e.g. policies/dsac-safe.pt")
+    parser.add_argument(
+        "--best",
+        action="store_true",
+        help="the policy that did best on the validation scenes (checkpoints/best.pt) instead of "
+        "the latest",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     try:
-        out = export_policy(args.run_dir, args.out)
+        out = export_policy(args.run_dir, args.out, best=args.best)
     except PolicyFileError as exc:
         print(f"pabal export: error: {exc}", file=sys.stderr)
         return 2

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Iterable
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
 
 from pabal.algo.networks import TanhGaussianPolicy
+from pabal.checkpoint import CheckpointError, load_best, save_best
 from pabal.messages import EvalMessage
 from pabal.roles.policy_copy import PolicyCopy
 from pabal.transport.base import Channel, Transport
@@ -38,6 +40,12 @@ def eval_metrics(result: EvalMessage) -> dict[str, float]:
     return values
 
 
+def validation_key(result: EvalMessage) -> tuple[float, float]:
+    """What "better" means when a policy is chosen: the success rate on the validation scenes
+    (envs without outcomes: 0), then the paper's score."""
+    return outcome_rates(result.outcomes).get("success", 0.0), result.score
+
+
 def best_k_mean(returns: list[float], k: int) -> float:
     """The paper's statistic: the average return of the best k episodes."""
     return float(np.mean(sorted(returns, reverse=True)[:k]))
@@ -55,6 +63,7 @@ class EvaluatorRole:
         episodes: int,
         best_of: int,
         seed: int,
+        best_dir: Path | None = None,
     ) -> None:
         self.env = env
         self.policy = policy
@@ -64,6 +73,18 @@ class EvaluatorRole:
         self.seed = seed
         self.evaluations = 0
         self.copy = PolicyCopy(policy, transport)
+        self.best_dir = best_dir
+        self.best_key = self._previous_best()
+
+    def _previous_best(self) -> tuple[float, float] | None:
+        """The best so far of a resumed run, so a resumed run never replaces it with worse."""
+        if self.best_dir is None:
+            return None
+        try:
+            best = load_best(self.best_dir)
+        except CheckpointError:
+            return None
+        return float(best["success_rate"]), float(best["score"])
 
     def update(self) -> None:
         """Take the newest policy weights, if newer than ours."""
@@ -94,7 +115,27 @@ class EvaluatorRole:
             outcomes=tuple(outcomes),
         )
         self.transport.publish(Channel.EVAL, message)
+        self._keep_if_best(message)
         return message
+
+    def _keep_if_best(self, result: EvalMessage) -> None:
+        key = validation_key(result)
+        if self.best_dir is None or (self.best_key is not None and key <= self.best_key):
+            return
+        flat = torch.nn.utils.parameters_to_vector(self.policy.parameters()).detach().clone()
+        state = {
+            "version": result.version,
+            "policy": flat,
+            "success_rate": key[0],
+            "score": key[1],
+            "outcomes": list(result.outcomes),
+        }
+        try:
+            save_best(self.best_dir, state)
+        except CheckpointError as exc:
+            print(f"evaluator: error: {exc}", flush=True)
+            return
+        self.best_key = key
 
     def _run_episode(self, seed: int) -> tuple[float, str]:
         obs, _ = self.env.reset(seed=seed)

@@ -38,6 +38,10 @@ def make_run(root: Path, safe: bool, seed: int) -> Path:
         out.writerow(["time", "env_steps", "updates", "name", "value"])
         for i, score in enumerate(SCORES[safe, seed]):
             out.writerow([10.0 * (i + 1), 150 * (i + 1), 100 * (i + 1), "eval/score", score])
+            success = (score + 20.0) / 100.0  # 0.3, 0.5, ... for the success panel
+            out.writerow(
+                [10.0 * (i + 1), 150 * (i + 1), 100 * (i + 1), "eval/success_rate", success]
+            )
     (run / "train.log").write_text(
         "2026-12-12 10:00:00 node local: started 5 processes\n"
         "2026-12-12 10:00:30 node local: stopped\n"
@@ -51,7 +55,7 @@ def runs(tmp_path):
 
 
 def test_mean_and_t_band_per_variant(runs):
-    curves = {c.label: c for c in build_curves(runs)}
+    curves = {c.label: c for c in build_curves(runs) if c.metric == "eval/score"}
     safe = curves["DSAC with safety evaluation"]
     assert safe.updates == [100, 200] and safe.seeds_at == [3, 3]
     assert safe.mean == [20.0, 40.0]
@@ -63,14 +67,20 @@ def test_mean_and_t_band_per_variant(runs):
     assert safe.budget_updates == 200 and safe.wall_time_s == 30.0
 
 
+def test_success_rate_gets_its_own_curves(runs):
+    success = {c.label: c for c in build_curves(runs) if c.metric == "eval/success_rate"}
+    assert success["DSAC with safety evaluation"].mean == pytest.approx([0.4, 0.6])
+    assert success["DSAC without safety evaluation"].seeds_at == [2, 1]
+
+
 def test_cli_writes_png_and_json(runs, tmp_path, capsys):
     out = tmp_path / "curves.png"
     assert main(["curves", *map(str, runs), "--out", str(out), "--machine", "2 cores"]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
     data = json.loads(out.with_suffix(".json").read_text())
     assert "budget: 200 updates per run" in data["note"] and "on 2 cores" in data["note"]
-    assert len(data["curves"]) == 2
-    assert "3 runs, last evaluation 40.0" in capsys.readouterr().out
+    assert len(data["curves"]) == 4
+    assert "score: 3 runs, last evaluation 40.00" in capsys.readouterr().out
 
 
 def test_not_a_run_directory(tmp_path, capsys):

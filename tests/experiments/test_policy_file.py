@@ -104,3 +104,31 @@ def test_numpy_mean_action_matches_torch(activation):
         want = policy.mean_action(torch.from_numpy(obs)).numpy()
     got = np.stack([fast.mean_action(o) for o in obs])
     np.testing.assert_allclose(got, want, atol=2e-5)
+
+
+def test_export_best_takes_the_validation_best(tiny, tmp_path, capsys):
+    cfg = tiny(eval={"interval_updates": 40})
+    run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=False)
+    run_dir.save_config(cfg)
+    trainer = SingleProcessTrainer(cfg, run_dir, resume=False)
+    summary = trainer.run()
+    trainer.close()
+    scores = [e.score for e in summary.evaluations]
+    assert len(scores) >= 3
+    best = torch.load(run_dir.checkpoints / "best.pt", weights_only=True)
+    assert best["score"] == max(scores)  # Pendulum has no outcomes: the score decides
+    out = tmp_path / "best.pt"
+    assert main(["export", str(run_dir.root), str(out), "--best"]) == 0
+    loaded = read_policy(out)
+    got = torch.nn.utils.parameters_to_vector(loaded.policy.parameters())
+    assert torch.equal(got, best["policy"])
+    assert loaded.trained["updates"] == best["version"]
+    assert loaded.trained["trained_updates"] == summary.updates
+    assert loaded.trained["selected"]["score"] == max(scores)
+
+
+def test_a_policy_of_the_papers_state_reads_the_task_readings_prefix(tmp_path):
+    loaded = read_policy(tiny_policy_file(tmp_path / "p.pt"))
+    obs = np.random.default_rng(1).normal(size=57).astype(np.float32)
+    assert loaded.fits(57) and loaded.fits(56) and not loaded.fits(55)
+    np.testing.assert_array_equal(loaded.mean_action(obs), loaded.mean_action(obs[:56]))
