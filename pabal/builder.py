@@ -17,7 +17,7 @@ from pabal.algo.dsac import DSACModel, DSACOptimizer
 from pabal.algo.networks import TanhGaussianPolicy
 from pabal.config import ConfigError, EnvConfig, TrainConfig
 from pabal.replay import ReplayBuffer
-from pabal.roles.actor import ActorRole
+from pabal.roles.actor import ActorRole, Demonstrator
 from pabal.roles.buffer import BufferRole, SampleToInsertRatio
 from pabal.roles.evaluator import EvaluatorRole
 from pabal.roles.learner import LearnerRole
@@ -101,7 +101,20 @@ def build_actor(
         seed=cfg.run.seed + 1000 * (index + 1),
         uniform_warmup=cfg.buffer.warmup_actions == "uniform",
         make_env=lambda: make_env(cfg.env),
+        demonstrator=build_demonstrator(cfg.buffer.demonstrator),
     )
+
+
+def build_demonstrator(entry_point: str | None) -> Demonstrator | None:
+    """The warm-up demonstrator named "module:callable" (buffer.demonstrator), or None."""
+    if entry_point is None:
+        return None
+    module, _, name = entry_point.partition(":")
+    try:
+        factory = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"buffer.demonstrator: cannot load {entry_point!r} ({exc})") from None
+    return factory()
 
 
 def build_buffer(

@@ -86,16 +86,32 @@ class BufferConfig(Strict):
     capacity: int = Field(default=1_000_000, ge=1)
     # Learners wait until this many transitions are stored (DSAC-v1: 2,000).
     min_fill: int = Field(default=10_000, ge=1)
-    # Actors' first warmup_steps env steps: uniform random actions ("uniform", as in SAC), or
-    # samples of the untrained policy ("policy", as DSAC-v1's and GOPS's samplers do): gentler
-    # actions, on tasks where uniform ones end every episode within a few steps.
+    # Actors' first warmup_steps env steps: uniform random actions ("uniform", as in SAC),
+    # samples of the untrained policy ("policy", as DSAC-v1's and GOPS's samplers do: gentler
+    # actions, on tasks where uniform ones end every episode within a few steps), or the
+    # actions of a scripted `demonstrator` ("demonstrator": a warm start from a rule's driving).
     warmup_steps: int = Field(default=10_000, ge=0)
-    warmup_actions: Literal["uniform", "policy"] = "uniform"
+    warmup_actions: Literal["uniform", "policy", "demonstrator"] = "uniform"
+    # "module:callable" returning an object with reset() and act(env, obs) -> action, e.g.
+    # pabal.experiments.gap_acceptance:GapAcceptanceDemonstrator; only with "demonstrator".
+    demonstrator: str | None = Field(default=None, pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
     # Sampled transitions per inserted transition (Reverb's SampleToInsertRatio); with batch
     # 256 and one update per env step this is 256. None disables the limiter.
     samples_per_insert: float | None = Field(default=256.0, gt=0)
     # How far (in sampled transitions) the ratio may drift before a side is blocked.
     ratio_tolerance: float = Field(default=25_600.0, gt=0)
+
+    @model_validator(mode="after")
+    def _demonstrator_iff_used(self) -> BufferConfig:
+        wanted = self.warmup_actions == "demonstrator"
+        if wanted and self.demonstrator is None:
+            raise ValueError('warmup_actions "demonstrator" needs buffer.demonstrator')
+        if not wanted and self.demonstrator is not None:
+            raise ValueError(
+                f'demonstrator is only used with warmup_actions "demonstrator" '
+                f"(got {self.warmup_actions!r})"
+            )
+        return self
 
 
 class ActorConfig(Strict):

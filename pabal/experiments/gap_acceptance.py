@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import gymnasium as gym
 import numpy as np
 
 from pabal.env.geometry import lane_of, ramp_coords, wrap_angle
@@ -150,6 +151,24 @@ def pure_pursuit(state: np.ndarray, target: np.ndarray, bike: BicycleParams) -> 
     curvature = 2.0 * math.sin(alpha) / max(math.hypot(dx, dy), 1e-6)
     beta = math.asin(min(max(curvature * bike.lr, -0.99), 0.99))
     return math.atan(math.tan(beta) * (bike.lf + bike.lr) / bike.lr)
+
+
+class GapAcceptanceDemonstrator:
+    """The rule as a training warm-up (`buffer.demonstrator`): it drives the actor's env for
+    the first `buffer.warmup_steps`, so the replay starts with merges instead of crashes."""
+
+    def __init__(self) -> None:
+        self.controller: GapAcceptanceController | None = None
+
+    def reset(self) -> None:
+        if self.controller is not None:
+            self.controller.reset()
+
+    def act(self, env: gym.Env, obs: np.ndarray) -> np.ndarray:
+        merge_env = env.unwrapped
+        if self.controller is None or self.controller.geometry is not merge_env.geometry:
+            self.controller = GapAcceptanceController(merge_env.geometry)
+        return self.controller.act(merge_env.world()).astype(np.float32)
 
 
 class GapAcceptanceController:

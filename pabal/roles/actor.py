@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -14,6 +14,14 @@ from pabal.algo.networks import TanhGaussianPolicy
 from pabal.messages import EpisodeMessage, TransitionChunk
 from pabal.roles.policy_copy import PolicyCopy
 from pabal.transport.base import Channel, Transport
+
+
+class Demonstrator(Protocol):
+    """A scripted driver whose actions fill the warm-up (buffer.warmup_actions: demonstrator)."""
+
+    def reset(self) -> None: ...
+
+    def act(self, env: gym.Env, obs: np.ndarray) -> np.ndarray: ...
 
 
 class ActorRole:
@@ -32,6 +40,7 @@ class ActorRole:
         seed: int,
         uniform_warmup: bool = True,
         make_env: Callable[[], gym.Env] | None = None,
+        demonstrator: Demonstrator | None = None,
     ) -> None:
         self.index = index
         self.env = env
@@ -43,6 +52,7 @@ class ActorRole:
         self.chunk_size = chunk_size
         self.warmup_steps = warmup_steps
         self.uniform_warmup = uniform_warmup
+        self.demonstrator = demonstrator
         self.rng = np.random.default_rng(seed)
         self.generator = torch.Generator().manual_seed(seed)
         self.env_steps = 0
@@ -52,14 +62,16 @@ class ActorRole:
         self._episode_return = 0.0
         self._episode_length = 0
         self.last_return: float | None = None
-        obs, _ = self.env.reset(seed=seed)
-        self._obs = np.asarray(obs, np.float32)
         self.copy = PolicyCopy(policy, transport)
+        self._start_episode(seed)
 
     def select_action(self, obs: np.ndarray) -> np.ndarray:
-        """Uniform random during a uniform warm-up, otherwise a sample of pi(.|s)."""
+        """During the warm-up: uniform random, or the demonstrator's; otherwise (and during a
+        "policy" warm-up) a sample of pi(.|s)."""
         space = self.env.action_space
         warming_up = self.env_steps < self.warmup_steps or self.version < 0
+        if warming_up and self.demonstrator is not None:
+            return np.asarray(self.demonstrator.act(self.env, obs), np.float32)
         if warming_up and self.uniform_warmup:
             return self.rng.uniform(space.low, space.high).astype(np.float32)
         with torch.no_grad():
@@ -123,8 +135,7 @@ class ActorRole:
         with contextlib.suppress(Exception):  # a broken env may fail to close; it is replaced
             self.env.close()
         self.env = self.make_env()  # type: ignore[misc]
-        obs, _ = self.env.reset(seed=int(self.rng.integers(2**31)))
-        self._obs = np.asarray(obs, np.float32)
+        self._start_episode(int(self.rng.integers(2**31)))
 
     def flush(self) -> None:
         """Send what is buffered to the next buffer (round-robin)."""
@@ -156,5 +167,10 @@ class ActorRole:
         self.transport.publish(Channel.EPISODES, message)
         self.last_return = self._episode_return
         self._episode_return, self._episode_length = 0.0, 0
-        obs, _ = self.env.reset()
+        self._start_episode()
+
+    def _start_episode(self, seed: int | None = None) -> None:
+        obs, _ = self.env.reset(seed=seed)
         self._obs = np.asarray(obs, np.float32)
+        if self.demonstrator is not None:
+            self.demonstrator.reset()
