@@ -20,9 +20,6 @@ buffer:
   capacity: 200000
   min_fill: 2000
   warmup_steps: 2000
-owner:
-  publish_interval: 2
-  max_staleness: 32
 topology:
   actors: 6
   buffers: 4

@@ -283,6 +283,23 @@ class TrainConfig(Strict):
         placement(self)  # raises ValueError naming the problem
         return self
 
+    @model_validator(mode="after")
+    def _learners_can_keep_up_with_broadcasts(self) -> TrainConfig:
+        """A learner waits for new weights after `gradients_per_version` gradients; if all the
+        learners together send fewer than `publish_interval` per broadcast, they wait for
+        weights that are never sent (only a 1 s pacing timeout moves them on)."""
+        sent = self.topology.learners * self.learner.gradients_per_version
+        needed = -(-self.owner.publish_interval // self.topology.learners)  # ceiling
+        if self.mode == "cluster" and self.owner.publish_interval > sent:
+            raise ValueError(
+                f"owner.publish_interval ({self.owner.publish_interval}) exceeds the gradients "
+                f"the learners send per broadcast (topology.learners {self.topology.learners} "
+                f"x learner.gradients_per_version {self.learner.gradients_per_version} = "
+                f"{sent}): set owner.publish_interval to {sent} or less, or "
+                f"learner.gradients_per_version to {needed}"
+            )
+        return self
+
 
 def role_counts(cfg: TrainConfig) -> dict[str, int]:
     t = cfg.topology

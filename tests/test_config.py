@@ -103,3 +103,22 @@ def test_cli_bad_config_exits_2_with_one_line(tmp_path):
 def test_cli_dry_run_prints_resolved_config(tmp_path, capsys):
     assert main([str(REPO / "configs" / "single.yaml"), "--dry-run", "--set", "algo.tau=0.01"]) == 0
     assert "tau: 0.01" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("learners", "per_version", "interval", "ok"),
+    [(1, 1, 1, True), (1, 1, 2, False), (1, 4, 4, True), (2, 1, 2, True), (2, 1, 3, False)],
+)
+def test_learners_must_send_enough_gradients_per_broadcast(learners, per_version, interval, ok):
+    sets = [
+        "mode=cluster",
+        f"topology.learners={learners}",
+        f"learner.gradients_per_version={per_version}",
+        f"owner.publish_interval={interval}",
+    ]
+    if ok:
+        load_config(None, sets)
+    else:
+        with pytest.raises(ConfigError, match=r"owner\.publish_interval .* exceeds"):
+            load_config(None, sets)
+    load_config(None, ["mode=single", *sets[1:]])  # one process: the learner never waits
