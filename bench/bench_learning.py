@@ -1,0 +1,111 @@
+"""Learning parity: the same config trained in single-process mode, as a 1/1/1 cluster and as
+the default 6/4/6 cluster, for the same number of updates and several seeds.
+
+    python bench/bench_learning.py [--config configs/cluster.yaml] [--updates 5000]
+        [--seeds 0 1 2] [--eval-interval 1000] [--modes single 1/1/1 6/4/6] [--out DIR]
+
+Each run is `pabal-launch CONFIG --set ...` (so what is measured is what a user runs), one after
+another; a finished run is reused when the command is repeated with the same --out. Prints the
+evaluation curves side by side (mean over seeds, sd in brackets), then per mode the final score,
+its ratio to single mode's, updates per second (wall clock of the whole run, start-up
+included) and its ratio to single mode's, and the fraction of gradients the owner dropped as
+stale. Ratios are within this invocation only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+from pabal.monitor.summary import eval_points, read_rows, summarize
+
+MODES = {  # name -> --set overrides
+    "single": ["mode=single"],
+    "1/1/1": ["mode=cluster", "topology.actors=1", "topology.buffers=1", "topology.learners=1"],
+    "6/4/6": ["mode=cluster", "topology.actors=6", "topology.buffers=4", "topology.learners=6"],
+}
+
+
+def train(config: Path, out: Path, mode: str, seed: int, args: argparse.Namespace) -> Path:
+    name = f"{mode.replace('/', '-')}-seed{seed}"
+    run_dir = out / name
+    if (run_dir / ".done").exists():
+        return run_dir
+    port = 7600 + 10 * list(MODES).index(mode) + seed
+    sets = [
+        *MODES[mode],
+        f"run.name={name}",
+        f"run.dir={out}",
+        f"run.seed={seed}",
+        "run.progress=false",
+        f"budget.updates={args.updates}",
+        f"eval.interval_updates={args.eval_interval}",
+        f"cluster.listen=[tcp/127.0.0.1:{port}]",
+    ]
+    resume = ["--resume"] if (run_dir / "config.yaml").exists() else []
+    cmd = ["pabal-launch", str(config), *resume, *[a for s in sets for a in ("--set", s)]]
+    print(f"{mode} seed {seed}: {' '.join(cmd)}", file=sys.stderr, flush=True)
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    (run_dir / ".done").touch()
+    return run_dir
+
+
+def stale_fraction(run_dir: Path) -> float:
+    rows = read_rows(run_dir)
+    dropped = max((r.value for r in rows if r.name == "owner/stale_dropped"), default=0.0)
+    updates = max((r.updates for r in rows), default=0)
+    return dropped / max(dropped + updates, 1.0)
+
+
+def fmt(values: list[float]) -> str:
+    if not values:
+        return "-"
+    sd = statistics.stdev(values) if len(values) > 1 else 0.0
+    return f"{statistics.fmean(values):.0f} ({sd:.0f})"
+
+
+def report(runs: dict[str, list[Path]]) -> None:
+    curves = {
+        m: [{p.updates: p.score for p in eval_points(read_rows(r))} for r in rs]
+        for m, rs in runs.items()
+    }
+    points = sorted({u for per in curves.values() for c in per for u in c})
+    print("| updates | " + " | ".join(runs) + " |")
+    print("|---" * (len(runs) + 1) + "|")
+    for u in points:
+        cells = [fmt([c[u] for c in curves[m] if u in c]) for m in runs]
+        print(f"| {u} | " + " | ".join(cells) + " |")
+    print()
+    print("| mode | final score | / single | updates/s | / single | stale dropped |")
+    print("|---|---|---|---|---|---|")
+    finals = {m: [c[max(c)] for c in curves[m] if c] for m in runs}
+    speeds = {m: [summarize(r).updates_per_s or 0.0 for r in rs] for m, rs in runs.items()}
+    base_final = statistics.fmean(finals["single"]) if finals.get("single") else None
+    base_speed = statistics.fmean(speeds["single"]) if speeds.get("single") else None
+    for m, rs in runs.items():
+        final, speed = statistics.fmean(finals[m]), statistics.fmean(speeds[m])
+        ratio_final = f"{final / base_final:.2f}" if base_final else "-"
+        ratio_speed = f"{speed / base_speed:.2f}" if base_speed else "-"
+        stale = statistics.fmean(stale_fraction(r) for r in rs)
+        cells = [fmt(finals[m]), ratio_final, f"{speed:.1f}", ratio_speed, f"{stale:.1%}"]
+        print(f"| {m} | " + " | ".join(cells) + " |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=Path("configs/cluster.yaml"))
+    parser.add_argument("--updates", type=int, default=5000)
+    parser.add_argument("--eval-interval", type=int, default=1000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--modes", nargs="+", choices=list(MODES), default=list(MODES))
+    parser.add_argument("--out", type=Path, default=Path("runs/bench-learning"))
+    args = parser.parse_args()
+    runs = {m: [train(args.config, args.out, m, s, args) for s in args.seeds] for m in args.modes}
+    report(runs)
+
+
+if __name__ == "__main__":
+    main()
