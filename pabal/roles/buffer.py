@@ -103,15 +103,3 @@ class BufferRole:
     def accepts_inserts(self) -> bool:
         """False when learners have fallen behind the ratio (actors should wait)."""
         return self.limiter.can_insert(self.replay.inserted, self.sampled)
-
-    def save(self) -> dict:
-        return {"replay": self.replay.state(), "sampled": self.sampled, "rng": _rng_state(self.rng)}
-
-    def restore(self, state: dict) -> None:
-        self.replay.restore(state["replay"])
-        self.sampled = int(state["sampled"])
-        self.rng.bit_generator.state = state["rng"]
-
-
-def _rng_state(rng: np.random.Generator) -> dict:
-    return rng.bit_generator.state

@@ -79,8 +79,6 @@ class Recorder:
         )
         self.episodes = transport.subscribe(Channel.EPISODES)
         self.evals = transport.subscribe(Channel.EVAL)
-        self.latest: dict[tuple[str, int], Heartbeat] = {}
-        self.seen_at: dict[tuple[str, int], float] = {}
         self._actor_base: dict[int, float] = {}
         self._actor_last: dict[int, float] = {}
         self.updates = 0
@@ -93,11 +91,8 @@ class Recorder:
         return int(sum(self._actor_base.get(i, 0) + v for i, v in self._actor_last.items()))
 
     def poll(self) -> None:
-        now = time.monotonic()
         beats: list[Heartbeat] = self.heartbeats.drain()
         for hb in beats:
-            self.latest[(hb.role, hb.index)] = hb
-            self.seen_at[(hb.role, hb.index)] = now
             if hb.role == "actor":
                 self._count_actor(hb.index, hb.counters.get("env_steps", 0.0))
             elif hb.role == "owner":
