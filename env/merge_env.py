@@ -91,9 +91,10 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             ends the episode at the timeout as the failure it is scored as.
         render_mode: None, "rgb_array" (top-down image) or "human" (sumo-gui via TraCI; needs
             a display).
-        time_limit: episode length in simulated seconds before truncation (the paper: 30 s).
+        time_limit: episode length in simulated seconds before the timeout (the paper: 30 s).
         success_heading: largest |heading| (rad) relative to the mainline for a successful merge.
-        reward_weights: Table 1 weights, terminal rewards and the d_v cap.
+        reward_weights: Table 1 weights, terminal rewards and the d_v cap (default: the
+            reading's, `reward.TASK_WEIGHTS` or `RewardWeights()`).
         geometry: road parameters; a change rebuilds (and caches) the SUMO network.
         fleet: vehicle types and their shares; defaults to `pabal.env.traffic.FLEET`.
         start_speed: range of the uniform start speed of inserted vehicles (m/s).
