@@ -102,6 +102,8 @@ def build_actor(
         uniform_warmup=cfg.buffer.warmup_actions == "uniform",
         make_env=lambda: make_env(cfg.env),
         demonstrator=build_demonstrator(cfg.buffer.demonstrator),
+        n_step=cfg.algo.n_step,
+        gamma=cfg.algo.gamma,
     )
 
 

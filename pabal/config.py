@@ -59,6 +59,9 @@ class AlgoConfig(Strict):
     alpha_lr: LrSchedule = LrSchedule(start=5e-5, end=5e-6)
     gamma: float = Field(default=0.99, gt=0, le=1)
     tau: float = Field(default=0.001, gt=0, le=1)
+    # Not in the paper: n-step returns (actors sum n rewards, the target bootstraps with
+    # gamma^n). 1 is the paper's one-step target.
+    n_step: int = Field(default=1, ge=1, le=100)
     # Update delay m: policy, alpha and target networks are updated every m iterations.
     delay: int = Field(default=2, ge=1)
     # Rewards are divided by this before learning. The paper's "reward scale 5" matches the

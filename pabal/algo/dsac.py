@@ -171,7 +171,7 @@ def _target_returns(
         clip = SAMPLE_CLIP[cfg.name]
         noise = torch.randn(q_next.shape, generator=generator, device=q_next.device)
         z_next = q_next + std_next * noise.clamp(-clip, clip)
-        alive = cfg.gamma * (1.0 - batch.terminated)
+        alive = cfg.gamma**cfg.n_step * (1.0 - batch.terminated)
         reward = batch.reward / cfg.reward_scale
         entropy_bonus = model.alpha * next_log_prob
         y_q = reward + alive * (q_next - entropy_bonus)

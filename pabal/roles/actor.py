@@ -12,6 +12,7 @@ import torch
 
 from pabal.algo.networks import TanhGaussianPolicy
 from pabal.messages import EpisodeMessage, TransitionChunk
+from pabal.roles.nstep import NStepAccumulator, Transition
 from pabal.roles.policy_copy import PolicyCopy
 from pabal.transport.base import Channel, Transport
 
@@ -41,6 +42,8 @@ class ActorRole:
         uniform_warmup: bool = True,
         make_env: Callable[[], gym.Env] | None = None,
         demonstrator: Demonstrator | None = None,
+        n_step: int = 1,
+        gamma: float = 0.99,
     ) -> None:
         self.index = index
         self.env = env
@@ -58,7 +61,8 @@ class ActorRole:
         self.env_steps = 0
         self.episodes = 0
         self._next_buffer = index % num_buffers
-        self._chunk: list[tuple[np.ndarray, ...]] = []
+        self._chunk: list[Transition] = []
+        self._n_step = NStepAccumulator(n_step, gamma)
         self._episode_return = 0.0
         self._episode_length = 0
         self.last_return: float | None = None
@@ -87,8 +91,10 @@ class ActorRole:
         truncated: bool,
         info: dict[str, Any],
     ) -> None:
-        """Record one transition; ship a chunk when full or when the episode ends."""
-        self._chunk.append((self._obs, action, reward, next_obs, terminated, truncated))
+        """Record one transition (as the n-step ones it completes); ship a chunk when full or
+        when the episode ends."""
+        step = Transition(self._obs, action, reward, next_obs, terminated, truncated)
+        self._chunk.extend(self._n_step.push(step))
         self.env_steps += 1
         self._episode_return += float(reward)
         self._episode_length += 1
@@ -131,6 +137,7 @@ class ActorRole:
             f"actor {self.index}: env failed ({type(exc).__name__}: {exc}); rebuilding", flush=True
         )
         self._chunk = []
+        self._n_step.clear()
         self._episode_return, self._episode_length = 0.0, 0
         with contextlib.suppress(Exception):  # a broken env may fail to close; it is replaced
             self.env.close()
