@@ -16,6 +16,7 @@ and writes to `out_dir`:
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import sys
@@ -46,6 +47,7 @@ SNAPSHOTS = 6
 FRAME_EVERY = 10  # steps (1 s) between the rendered frames the snapshots are chosen from
 UNSHIELDED = "unshielded"  # status of a step driven without the shield
 DT = BicycleParams().dt  # s: the env's step
+ACCEL_DEADBAND = 0.05  # m/s²: smaller accelerations count as none when counting sign flips
 # Env settings that the demo decides, whatever the policy was trained with.
 _DEMO_KWARGS = ("density", "lane_rates", "render_mode")
 _INTERVENED = (Status.CORRECTED.value, Status.INFEASIBLE.value)
@@ -96,13 +98,29 @@ class DemoResult:
     trace_json: Path
     trace: tuple[StepRecord, ...]
 
+    @property
+    def max_abs_steer_deg(self) -> float:
+        """The largest front wheel angle applied, in degrees."""
+        return max((abs(math.degrees(s.applied[1])) for s in self.trace), default=0.0)
+
+    @property
+    def accel_sign_flips(self) -> int:
+        """Steps whose applied a_x has the opposite sign of the step before (both beyond
+        ACCEL_DEADBAND): a policy that brakes and accelerates in turn flips on every step."""
+        signs = [
+            math.copysign(1, s.applied[0]) for s in self.trace if abs(s.applied[0]) > ACCEL_DEADBAND
+        ]
+        return sum(a != b for a, b in itertools.pairwise(signs))
+
     def summary_line(self) -> str:
         shield = "no shield" if self.lam is None else f"shield lambda={self.lam:g}"
         files = ", ".join(str(p) for p in (self.snapshots_png, self.states_png, self.trace_json))
         return (
             f"{self.density}, seed {self.seed}, {shield}: {self.outcome} at {self.sim_time:.1f} s "
             f"({self.steps} steps), {self.interventions} interventions "
-            f"({self.infeasible} infeasible); wrote {files}"
+            f"({self.infeasible} infeasible), max |front wheel angle| "
+            f"{self.max_abs_steer_deg:.1f} deg, {self.accel_sign_flips} a_x sign flips; "
+            f"wrote {files}"
         )
 
 
@@ -334,6 +352,8 @@ def _write_json(result: DemoResult, policy: PolicyFile, distance: float) -> None
         "distance": distance,
         "interventions": result.interventions,
         "infeasible": result.infeasible,
+        "max_abs_steer_deg": result.max_abs_steer_deg,
+        "accel_sign_flips": result.accel_sign_flips,
         "files": [result.snapshots_png.name, result.states_png.name],
     }
     rows = ",\n  ".join(json.dumps({**asdict(s), "intervened": s.intervened}) for s in result.trace)

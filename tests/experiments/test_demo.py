@@ -18,6 +18,7 @@ from pabal.experiments.demo import (
     DEFAULT_POLICY,
     UNSHIELDED,
     DemoResult,
+    StepRecord,
     _env_kwargs,
     add_arguments,
     pick_frames,
@@ -99,6 +100,22 @@ def test_writes_the_pictures_and_the_trace(shielded: tuple[DemoResult, list[Shie
     assert summary["lam"] == 0.5 and summary["shield"] is True
     assert summary["interventions"] == sum(s["intervened"] for s in trace) == result.interventions
     assert summary["infeasible"] == sum(s["status"] == "infeasible" for s in trace)
+    steer = [abs(np.degrees(s["applied"][1])) for s in trace]
+    assert summary["max_abs_steer_deg"] == pytest.approx(max(steer))
+
+
+def test_smoothness_figures_count_sign_flips_and_the_largest_wheel_angle():
+    def step(accel, steer):
+        return StepRecord(0.0, 0.0, 0.0, 0.0, 10.0, (accel, steer), (accel, steer), "unshielded")
+
+    trace = tuple(
+        step(a, d) for a, d in [(1.0, 0.1), (-1.0, -0.2), (0.01, 0.0), (-0.5, 0.0), (2.0, 0.0)]
+    )
+    result = DemoResult(
+        "sparse", 0, None, "success", 0.5, 5, 0, 0, (0, 0, 0, 0), Path(), Path(), Path(), trace
+    )
+    assert result.accel_sign_flips == 2  # +, -, (0.01 ignored), -, +
+    assert result.max_abs_steer_deg == pytest.approx(np.degrees(0.2))
 
 
 def test_applied_action_is_the_shields_output(shielded: tuple[DemoResult, list[ShieldResult]]):
