@@ -83,10 +83,10 @@ class RewardWeights:
     d_v_cap: float = 10.0
 
 
-# The task reading's terminal rewards: a collision costs as much as a success pays, the other
-# failures half of it, so that no sequence of step rewards before a failure outweighs a merge
-# (docs/env.md, "Reward", has the scripted drivers' returns that fixed these).
-TASK_WEIGHTS = RewardWeights(failure=-1000.0, collision=-1000.0)
+# The task reading's terminal rewards: failures cost more than the step rewards before them can
+# collect, a collision five times more, so that haste (the discount pays about 300 for a merge
+# 5 s sooner) does not buy risk (docs/env.md, "Reward", measures both).
+TASK_WEIGHTS = RewardWeights(failure=-1000.0, collision=-5000.0)
 
 
 def default_weights(reading: Reading) -> RewardWeights:

@@ -112,7 +112,7 @@ def test_task_terms_on_the_networks_scales():
     ("outcome", "value"),
     [
         (Outcome.SUCCESS, 1000.0),
-        (Outcome.COLLISION, -1000.0),
+        (Outcome.COLLISION, -5000.0),
         (Outcome.OFF_ROAD, -1000.0),
         (Outcome.ACCEL_LANE_END, -1000.0),
         (Outcome.TIMEOUT, -1000.0),

@@ -198,7 +198,7 @@ def test_collision_with_a_placed_truck(empty_road):
     assert len(others) == 1
     assert others[0, :2] == pytest.approx([truck_x, G.lane_center_y(1)], abs=0.5)
     _, reward, terminated, _, info = run(empty_road, [[0.0, 0.0]] * 30)
-    assert info["outcome"] == "collision" and terminated and reward == -1000.0
+    assert info["outcome"] == "collision" and terminated and reward == -5000.0
 
 
 def test_end_of_the_acceleration_lane(empty_road):
