@@ -21,6 +21,7 @@ from pabal.messages import EpisodeMessage, EvalMessage
 from pabal.progress import TrainingProgress
 from pabal.roles.evaluator import eval_metrics
 from pabal.rundir import RunDir
+from pabal.runtime.signals import StopRequest
 from pabal.transport.base import Channel
 from pabal.transport.inproc import InProcTransport
 
@@ -67,13 +68,18 @@ class SingleProcessTrainer:
 
     # ----------------------------------------------------------------- loop
     def run(self) -> Summary:
+        """Train to the budget; SIGINT or SIGTERM (Ctrl-C, `kill`, a scheduler's preemption)
+        stops at the end of the current iteration with a final checkpoint."""
         cfg = self.cfg
         progress = TrainingProgress(cfg, enabled=cfg.run.progress)
+        stop = StopRequest()
         interrupted = False
         self.run_dir.log(f"start at updates={self.owner.version} env_steps={self.actor.env_steps}")
         try:
             with progress:
                 while not self._budget_reached():
+                    if stop:
+                        raise KeyboardInterrupt
                     self._iteration()
                     progress.update(
                         self.actor.env_steps,
@@ -84,6 +90,8 @@ class SingleProcessTrainer:
         except KeyboardInterrupt:
             interrupted = True
             self.run_dir.log("interrupted: writing a final checkpoint")
+        finally:
+            stop.restore()
         if not interrupted and (
             not self.evaluations or self.evaluations[-1].version != self.owner.version
         ):

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import csv
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 import torch
@@ -103,6 +107,35 @@ def test_ctrl_c_writes_final_checkpoint(tiny, monkeypatch):
     trainer.close()
     assert summary.interrupted and summary.env_steps == 150
     assert load_latest(run_dir.checkpoints)["owner"]["version"] == summary.updates
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_with_a_final_checkpoint(tmp_path, tiny, signum):
+    """`kill` (or a scheduler's preemption) stops single-process mode as Ctrl-C does, also when
+    the process was started with SIGINT ignored (as `nohup cmd &` from a script does)."""
+    cfg = tiny(budget={"env_steps": 10**7})
+    path = tmp_path / "cfg.yaml"
+    path.write_text(dump_config(cfg))
+    metrics = cfg.run.dir / cfg.run.name / "metrics.csv"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pabal.cli.launch", str(path)],
+        stdout=subprocess.DEVNULL,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and (
+            not metrics.exists() or "learner/" not in metrics.read_text()
+        ):
+            time.sleep(0.2)
+        proc.send_signal(signum)
+        assert proc.wait(timeout=60) == 130
+    finally:
+        proc.kill()
+    log = (cfg.run.dir / cfg.run.name / "train.log").read_text()
+    assert "interrupted: writing a final checkpoint" in log
+    state = load_latest(cfg.run.dir / cfg.run.name / "checkpoints")
+    assert state["owner"]["version"] > 0
 
 
 def test_cli_trains_and_resumes(tmp_path, tiny):
