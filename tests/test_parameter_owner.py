@@ -1,0 +1,105 @@
+"""The parameter owner's rules, fast and without Zenoh: which gradients it applies, which it
+drops (and counts), and when it broadcasts."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from pabal.algo.dsac import DSACModel, DSACOptimizer
+from pabal.config import AlgoConfig
+from pabal.messages import GradientMessage, WeightsMessage
+from pabal.roles.parameter_owner import MAX_ABS_GRADIENT, ParameterOwnerRole
+from pabal.transport.base import Channel
+from pabal.transport.inproc import InProcTransport
+
+
+def owner(max_staleness=2, publish_interval=1):
+    torch.manual_seed(0)
+    cfg = AlgoConfig(hidden_layers=1, hidden_units=8)
+    model = DSACModel(3, torch.tensor([-1.0]), torch.tensor([1.0]), cfg)
+    model.incarnation = 7
+    transport = InProcTransport()
+    role = ParameterOwnerRole(
+        model,
+        DSACOptimizer(model, total_updates=100),
+        transport,
+        max_staleness=max_staleness,
+        publish_interval=publish_interval,
+    )
+    return role, transport
+
+
+def gradient(role: ParameterOwnerRole, version=None, **changes) -> GradientMessage:
+    flat = role.model.flat
+    msg = GradientMessage(
+        learner=0,
+        incarnation=role.model.incarnation,
+        version=role.version if version is None else version,
+        critic=np.full(flat["critic"].numel(), 0.01, np.float32),
+        policy=np.full(flat["policy"].numel(), 0.01, np.float32),
+        log_alpha=np.zeros(1, np.float32),
+        batch_mean_std=np.ones(flat["mean_std"].numel(), np.float32),
+    )
+    return dataclasses.replace(msg, **changes)
+
+
+def test_a_fresh_gradient_is_one_update():
+    role, _ = owner()
+    before = role.model.flat["critic"].data.clone()
+    assert role.apply(gradient(role))
+    assert role.version == 1 and not torch.equal(before, role.model.flat["critic"].data)
+
+
+def test_gradients_older_than_max_staleness_are_dropped_and_counted():
+    role, _ = owner(max_staleness=2)
+    for _ in range(3):
+        role.apply(gradient(role))
+    assert role.apply(gradient(role, version=1))  # 2 versions old: still taken
+    assert not role.apply(gradient(role, version=1))  # now 3 old
+    assert role.stale_dropped == 1 and role.version == 4
+
+
+def test_a_gradient_of_a_former_owner_life_is_dropped():
+    role, _ = owner()
+    assert not role.apply(gradient(role, incarnation=6))
+    assert role.stale_dropped == 1 and role.version == 0
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        lambda g: {"critic": g.critic[:-1]},  # wrong size
+        lambda g: {"critic": np.where(np.arange(g.critic.size) == 0, np.nan, g.critic)},
+        lambda g: {"policy": np.full_like(g.policy, 10 * MAX_ABS_GRADIENT)},
+        lambda g: {"log_alpha": None},  # policy without alpha
+        lambda g: {"version": 5},  # from the future of this life
+        lambda g: {"version": -1},
+    ],
+)
+def test_malformed_gradients_are_rejected_and_counted(change):
+    role, _ = owner()
+    msg = gradient(role)
+    assert not role.apply(dataclasses.replace(msg, **change(msg)))
+    assert role.rejected == 1 and role.version == 0
+
+
+def test_critic_only_gradients_leave_the_policy_alone():
+    role, _ = owner()
+    policy = role.model.flat["policy"].data.clone()
+    assert role.apply(gradient(role, policy=None, log_alpha=None))
+    assert torch.equal(policy, role.model.flat["policy"].data)
+
+
+def test_weights_are_broadcast_every_publish_interval():
+    role, transport = owner(publish_interval=2)
+    weights = transport.subscribe(Channel.WEIGHTS)
+    got: list[WeightsMessage] = []
+    for _ in range(4):
+        role.apply(gradient(role))
+        got += weights.drain()  # weights are keep-last: look after every update
+    assert [w.version for w in got] == [2, 4]
+    assert all(w.incarnation == 7 for w in got)
