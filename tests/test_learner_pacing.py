@@ -43,3 +43,17 @@ def test_goes_on_when_the_owner_is_quiet(monkeypatch):
     now[0] += learner_module.PACE_TIMEOUT_S + 0.1  # no newer weights: gradients were dropped
     assert learner.step()
     assert len(grads.drain()) == 2
+
+
+def test_the_policy_delay_holds_when_every_received_version_is_a_multiple_of_it():
+    """Broadcast every second version (publish_interval 2, or two learners sharing the owner):
+    the learner still sends policy gradients on every second of its own gradients."""
+    learner, grads = make_learner()
+    assert learner.model.cfg.delay == 2
+    sent = []
+    for version in range(0, 16, 2):
+        learner.model.version = version
+        assert learner.step()
+        sent += grads.drain()
+    assert [g.policy is not None for g in sent] == [True, False] * 4
+    assert all(g.version % 2 == 0 for g in sent)
