@@ -31,19 +31,12 @@ def save_checkpoint(directory: Path, updates: int, state: dict[str, Any], keep: 
     checkpoints and the manifest exactly as they were.
     """
     path = directory / f"ckpt-{updates:010d}.pt"
-    tmp = path.with_suffix(".pt.tmp")
     try:
-        directory.mkdir(parents=True, exist_ok=True)
-        with open(tmp, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        _save_atomic(path, state)
         entry = {"file": path.name, "updates": updates, "sha256": _sha256(path)}
         history = [entry] + [e for e in _read_manifest(directory) if e["file"] != path.name]
         _write_json_atomic(directory / MANIFEST, history[:keep])
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         kept = _read_manifest(directory)
         last = kept[0]["file"] if kept else "none"
         raise CheckpointError(
@@ -56,18 +49,27 @@ def save_checkpoint(directory: Path, updates: int, state: dict[str, Any], keep: 
 def save_best(directory: Path, state: dict[str, Any]) -> Path:
     """Replace `best.pt` atomically (a crash leaves the previous best whole)."""
     path = directory / BEST
+    try:
+        _save_atomic(path, state)
+    except OSError as exc:
+        raise CheckpointError(f"cannot write {path} ({exc.strerror or exc})") from None
+    return path
+
+
+def _save_atomic(path: Path, state: dict[str, Any]) -> None:
+    """torch.save to a temporary file, fsync, rename over `path`; on failure nothing changes
+    (the temporary file is removed) and the OSError propagates."""
     tmp = path.with_suffix(".pt.tmp")
     try:
-        directory.mkdir(parents=True, exist_ok=True)
+        path.parent.mkdir(parents=True, exist_ok=True)
         with open(tmp, "wb") as f:
             torch.save(state, f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except OSError as exc:
+    except OSError:
         tmp.unlink(missing_ok=True)
-        raise CheckpointError(f"cannot write {path} ({exc.strerror or exc})") from None
-    return path
+        raise
 
 
 def load_best(directory: Path) -> dict[str, Any]:
