@@ -12,8 +12,8 @@ STAMP := $(VENV)/.installed-stamp
 RUN_NAME ?= cluster-$(shell date +%Y%m%d-%H%M%S)
 
 CURVE_SEEDS ?= 0 1 2 3 4
-CURVE_UPDATES ?= 10000
-CURVE_EVAL_INTERVAL ?= 2000
+CURVE_UPDATES ?= 50000
+CURVE_EVAL_INTERVAL ?= 5000
 CURVE_RUNS := $(foreach s,$(CURVE_SEEDS),curve-safe-$(s) curve-nosafe-$(s))
 
 .PHONY: run test lint bench curves
@@ -46,11 +46,10 @@ curves: $(CURVE_RUNS:%=runs/.done/%)
 runs/.done/curve-%: $(STAMP)
 	@mkdir -p runs/.done
 	set -e; name=curve-$*; seed=$${name##*-}; variant=$${name%-*}; variant=$${variant#curve-}; \
-	safe=true; off=0; [ $$variant = safe ] || { safe=false; off=1; }; \
-	port=$$((7470 + 2 * seed + off)); \
+	safe=true; [ $$variant = safe ] || safe=false; \
 	resume=$$([ -f runs/$$name/config.yaml ] && echo --resume || true); \
 	$(VENV)/bin/pabal-launch configs/merge-2core.yaml $$resume --set run.name=$$name \
 		--set run.seed=$$seed --set env.kwargs.safety_reward=$$safe \
 		--set budget.updates=$(CURVE_UPDATES) --set eval.interval_updates=$(CURVE_EVAL_INTERVAL) \
-		--set "cluster.listen=[\"tcp/127.0.0.1:$$port\"]" --set run.progress=false
+		--set run.progress=false
 	touch $@

@@ -6,6 +6,7 @@
 #     updates, barely move the policy in 1e5;
 #   - 5,000 warm-up steps instead of 10,000, sampled from the untrained policy (uniform random
 #     actions leave the road within three steps on average; the untrained policy's, in ten);
+#   - 5-step returns (the success reward lies 30-150 steps ahead);
 #   - evaluation every 5,000 updates on 50 fixed validation scenes (seeds 1,000,000 up),
 #     reporting success, collision, lane-end, off-road and timeout rates beside the paper's
 #     best-3-of-5 score.
@@ -28,6 +29,7 @@ algo:
   critic_lr: {start: 3.0e-4, end: 3.0e-4}
   alpha_lr: {start: 3.0e-4, end: 3.0e-4}
   tau: 0.005
+  n_step: 5
 buffer:
   capacity: 1000000
   min_fill: 5000
