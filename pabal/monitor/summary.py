@@ -87,6 +87,8 @@ class RunSummary:
     final_eval: EvalPoint | None
     best_eval: EvalPoint | None
     final_outcomes: dict[str, float]
+    # validation success threshold -> the first evaluation reaching it: {"updates", "time_s"}
+    success_reached: dict[str, dict[str, float]]
     recent_return: float | None
     restarts: dict[str, int]
     exits: dict[str, int]
@@ -294,6 +296,7 @@ def summarize(run_dir: Path) -> RunSummary:
         final_eval=evals[-1] if evals else None,
         best_eval=max(evals, key=lambda p: p.score) if evals else None,
         final_outcomes=final_rates,
+        success_reached=success_milestones(rows),
         recent_return=(
             sum(returns[-RECENT_EPISODES:]) / len(returns[-RECENT_EPISODES:]) if returns else None
         ),
@@ -302,6 +305,21 @@ def summarize(run_dir: Path) -> RunSummary:
         drops=last_values(rows, _is_loss),
         checkpoint=latest_checkpoint(run_dir),
     )
+
+
+SUCCESS_MILESTONES = (0.9, 0.95)
+
+
+def success_milestones(rows: Sequence[Row]) -> dict[str, dict[str, float]]:
+    """Time to quality: the first evaluation whose success rate reached each milestone (the
+    `time` column: seconds since the run's first start)."""
+    evals = [r for r in rows if r.name == "eval/success_rate"]
+    out = {}
+    for goal in SUCCESS_MILESTONES:
+        first = next((r for r in evals if r.value >= goal), None)
+        if first is not None:
+            out[f"{goal:.0%}"] = {"updates": first.updates, "time_s": first.time}
+    return out
 
 
 def _progress(rows: Sequence[Row], lines: Sequence[LogLine], ckpt: int | None) -> tuple[int, int]:
@@ -347,6 +365,17 @@ def _eval(s: RunSummary) -> str:
     )
 
 
+def _quality(s: RunSummary) -> str:
+    parts = [
+        f"{goal} success at updates {int(p['updates']):,} ({duration(p['time_s'])})"
+        for goal, p in s.success_reached.items()
+    ]
+    missing = [f"{g:.0%}" for g in SUCCESS_MILESTONES if f"{g:.0%}" not in s.success_reached]
+    if missing:
+        parts.append(f"{' and '.join(missing)} not reached")
+    return "; ".join(parts)
+
+
 def _restarts(s: RunSummary) -> str:
     if not s.restarts and not s.exits:
         return "none"
@@ -381,6 +410,7 @@ def render_summary(s: RunSummary) -> Table:
             f"{si(s.env_steps_per_s)} env steps/s, {si(s.updates_per_s)} updates/s",
         ),
         ("final eval", _eval(s)),
+        ("time to quality", _quality(s)),
         (
             "training",
             "-"

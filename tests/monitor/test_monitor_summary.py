@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from pabal.cli.monitor import EXIT_OK, EXIT_USAGE, main
-from pabal.monitor.summary import read_rows, summarize, throughput
+from pabal.monitor.summary import Row, read_rows, success_milestones, summarize, throughput
 from pabal.rundir import RunDir
 from pabal.single import SingleProcessTrainer
 
@@ -176,3 +176,18 @@ def test_nothing_to_watch_is_a_usage_error(capsys):
     assert "--connect and --run" in error_line(capsys)
     assert main(["--connect", "tcp/127.0.0.1:9", "--once"]) == EXIT_USAGE
     error_line(capsys)
+
+
+def test_time_to_quality_is_the_first_evaluation_reaching_each_milestone():
+    rows = [
+        Row(60.0, 100, 5000, "eval/success_rate", 0.5),
+        Row(120.0, 200, 10000, "eval/success_rate", 0.92),
+        Row(180.0, 300, 15000, "eval/success_rate", 0.88),
+        Row(240.0, 400, 20000, "eval/success_rate", 0.96),
+        Row(250.0, 400, 20000, "eval/score", 0.99),  # another metric: not a success rate
+    ]
+    assert success_milestones(rows) == {
+        "90%": {"updates": 10000, "time_s": 120.0},
+        "95%": {"updates": 20000, "time_s": 240.0},
+    }
+    assert success_milestones(rows[:2]) == {"90%": {"updates": 10000, "time_s": 120.0}}
