@@ -1,4 +1,4 @@
-mode: cluster
+mode: single
 run:
   name: merge-2core-safe
   dir: runs
@@ -7,7 +7,7 @@ run:
   threads: 1
   checkpoint_interval_updates: 5000
   log_interval_updates: 1000
-  keep_checkpoints: 3
+  keep_checkpoints: 60
   progress: false
 env:
   id: pabal/OnRampMerge-v0
@@ -36,38 +36,41 @@ algo:
     end: 0.0003
   gamma: 0.99
   tau: 0.005
+  n_step: 5
   delay: 2
   reward_scale: 5.0
   batch_size: 256
   td_bound: 10.0
   init_alpha: 1.0
   target_entropy: null
-  min_std: 0.1
-  precision: bf16
+  min_std: 0.9
+  precision: fp32
 buffer:
   capacity: 1000000
   min_fill: 5000
   warmup_steps: 5000
   warmup_actions: policy
+  demonstrator: null
   samples_per_insert: 256.0
   ratio_tolerance: 25600.0
 actor:
   chunk_size: 32
 learner:
-  gradients_per_version: 4
+  gradients_per_version: 1
 owner:
-  publish_interval: 4
+  publish_interval: 1
   max_staleness: 32
 topology:
-  actors: 1
-  buffers: 1
-  learners: 1
+  actors: 6
+  buffers: 4
+  learners: 6
 eval:
   interval_updates: 5000
-  episodes: 5
+  episodes: 50
   best_of: 3
+  first_seed: 1000000
 budget:
-  updates: 60000
+  updates: 1000000
   env_steps: null
 cluster:
   nodes:
@@ -80,7 +83,7 @@ cluster:
     - actor:*
   router_node: null
   listen:
-  - tcp/127.0.0.1:7461
+  - tcp/127.0.0.1:7447
   connect: null
   tls: null
   max_restarts: 5
