@@ -70,19 +70,23 @@ def test_total_is_sum_of_terms():
     assert set(t.as_dict()) == {"safe", "task", "efficiency", "comfort", "terminal"}
 
 
+TERMINAL = {  # outcome -> (paper reading, task reading)
+    Outcome.SUCCESS: (1000.0, 1000.0),
+    Outcome.COLLISION: (-200.0, -5000.0),
+    Outcome.OFF_ROAD: (-200.0, -1000.0),
+    Outcome.ACCEL_LANE_END: (-200.0, -1000.0),
+    Outcome.TIMEOUT: (-200.0, -1000.0),
+}
+
+
+@pytest.mark.parametrize("outcome", list(TERMINAL))
 @pytest.mark.parametrize(
-    ("outcome", "value"),
-    [
-        (Outcome.SUCCESS, 1000.0),
-        (Outcome.COLLISION, -200.0),
-        (Outcome.OFF_ROAD, -200.0),
-        (Outcome.ACCEL_LANE_END, -200.0),
-        (Outcome.TIMEOUT, -200.0),
-    ],
+    ("reading", "weights", "column"), [("paper", W, 0), ("task", TASK_WEIGHTS, 1)]
 )
-def test_terminal_rewards_replace_step_terms(outcome, value):
-    t = step_reward(W, **{**RUNNING, "outcome": outcome, "d_m": 3.0, "accel": 3.0})
-    assert t.total == value
+def test_terminal_rewards_replace_step_terms(outcome, reading, weights, column):
+    state = {**RUNNING, "reading": reading, "outcome": outcome, "d_m": 3.0, "accel": 3.0}
+    t = step_reward(weights, **state)
+    assert t.total == TERMINAL[outcome][column]
     assert (t.safe, t.task, t.efficiency, t.comfort) == (0.0, 0.0, 0.0, 0.0)
 
 
@@ -106,20 +110,6 @@ def test_task_terms_on_the_networks_scales():
     assert t.efficiency == pytest.approx(0.5 * 35.0)  # m/s, as in the paper's reading
     c = step_reward(TASK_WEIGHTS, **{**TASK, "yaw_rate": 0.2, "steer": 0.35, "accel": -3.0})
     assert c.comfort == pytest.approx(-15 * (0.04 + 0.25 + 1.0))
-
-
-@pytest.mark.parametrize(
-    ("outcome", "value"),
-    [
-        (Outcome.SUCCESS, 1000.0),
-        (Outcome.COLLISION, -5000.0),
-        (Outcome.OFF_ROAD, -1000.0),
-        (Outcome.ACCEL_LANE_END, -1000.0),
-        (Outcome.TIMEOUT, -1000.0),
-    ],
-)
-def test_task_terminal_rewards(outcome, value):
-    assert step_reward(TASK_WEIGHTS, **{**TASK, "outcome": outcome}).total == value
 
 
 def test_outcome_failed():
