@@ -116,7 +116,15 @@ def build_demonstrator(entry_point: str | None) -> Demonstrator | None:
         factory = getattr(importlib.import_module(module), name)
     except (ImportError, AttributeError) as exc:
         raise ConfigError(f"buffer.demonstrator: cannot load {entry_point!r} ({exc})") from None
-    return factory()
+    demonstrator = factory() if callable(factory) else None
+    if not (
+        callable(getattr(demonstrator, "act", None))
+        and callable(getattr(demonstrator, "reset", None))
+    ):
+        raise ConfigError(
+            f"buffer.demonstrator: {entry_point!r} does not make an object with reset() and act()"
+        )
+    return demonstrator
 
 
 def build_buffer(

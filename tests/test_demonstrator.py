@@ -58,7 +58,11 @@ def test_demonstrator_settings_are_validated(sets, message):
         load_config(None, sets)
 
 
-def test_an_unknown_demonstrator_is_a_config_error():
-    cfg = merge_config("buffer.demonstrator=pabal.nowhere:Thing")
-    with pytest.raises(ConfigError, match="cannot load"):
+@pytest.mark.parametrize(
+    ("entry_point", "message"),
+    [("pabal.nowhere:Thing", "cannot load"), ("pabal.config:ROLES", "reset\\(\\) and act")],
+)
+def test_an_unusable_demonstrator_is_a_config_error(entry_point, message):
+    cfg = merge_config(f"buffer.demonstrator={entry_point}")
+    with pytest.raises(ConfigError, match=message):
         build_actor(cfg, 0, make_env(load_config(None).env), InProcTransport(), num_buffers=1)
