@@ -2,12 +2,14 @@
 the default 6/4/6 cluster, for the same number of updates and several seeds.
 
     python bench/bench_learning.py [--config configs/cluster.yaml] [--updates 5000]
-        [--seeds 0 1 2] [--eval-interval 1000] [--modes single 1/1/1 6/4/6] [--out DIR]
+        [--seeds 0 1 2] [--eval-interval 1000] [--modes single 1/1/1 6/4/6 6/4/6-async]
+        [--set KEY=VALUE ...] [--out DIR]
 
 Each run is `pabal-launch CONFIG --set ...` (so what is measured is what a user runs), one after
 another; a finished run is reused when the command is repeated with the same --out. Prints the
 evaluation curves side by side (mean over seeds, sd in brackets), then per mode the final score,
-its ratio to single mode's, updates per second (wall clock of the whole run, start-up
+its difference from and ratio to single mode's (scores are returns: with negative ones
+a ratio below 1 is better), updates per second (wall clock of the whole run, start-up
 included) and its ratio to single mode's, and the fraction of gradients the owner dropped as
 stale. Ratios are within this invocation only.
 """
@@ -22,10 +24,15 @@ from pathlib import Path
 
 from pabal.monitor.summary import eval_points, read_rows, summarize
 
+# The launcher of this interpreter's environment (a venv need not be activated).
+LAUNCH = str(Path(sys.executable).with_name("pabal-launch"))
+ONE = ["mode=cluster", "topology.actors=1", "topology.buffers=1", "topology.learners=1"]
+DEFAULT = ["mode=cluster", "topology.actors=6", "topology.buffers=4", "topology.learners=6"]
 MODES = {  # name -> --set overrides
     "single": ["mode=single"],
-    "1/1/1": ["mode=cluster", "topology.actors=1", "topology.buffers=1", "topology.learners=1"],
-    "6/4/6": ["mode=cluster", "topology.actors=6", "topology.buffers=4", "topology.learners=6"],
+    "1/1/1": [*ONE, "owner.combine=sync"],
+    "6/4/6": [*DEFAULT, "owner.combine=sync"],
+    "6/4/6-async": [*DEFAULT, "owner.combine=async"],
 }
 
 
@@ -44,9 +51,10 @@ def train(config: Path, out: Path, mode: str, seed: int, args: argparse.Namespac
         f"budget.updates={args.updates}",
         f"eval.interval_updates={args.eval_interval}",
         f"cluster.listen=[tcp/127.0.0.1:{port}]",
+        *args.set,
     ]
     resume = ["--resume"] if (run_dir / "config.yaml").exists() else []
-    cmd = ["pabal-launch", str(config), *resume, *[a for s in sets for a in ("--set", s)]]
+    cmd = [LAUNCH, str(config), *resume, *[a for s in sets for a in ("--set", s)]]
     print(f"{mode} seed {seed}: {' '.join(cmd)}", file=sys.stderr, flush=True)
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     (run_dir / ".done").touch()
@@ -79,8 +87,8 @@ def report(runs: dict[str, list[Path]]) -> None:
         cells = [fmt([c[u] for c in curves[m] if u in c]) for m in runs]
         print(f"| {u} | " + " | ".join(cells) + " |")
     print()
-    print("| mode | final score | / single | updates/s | / single | stale dropped |")
-    print("|---|---|---|---|---|---|")
+    print("| mode | final score | - single | / single | updates/s | / single | stale dropped |")
+    print("|---|---|---|---|---|---|---|")
     finals = {m: [c[max(c)] for c in curves[m] if c] for m in runs}
     speeds = {m: [summarize(r).updates_per_s or 0.0 for r in rs] for m, rs in runs.items()}
     base_final = statistics.fmean(finals["single"]) if finals.get("single") else None
@@ -88,9 +96,17 @@ def report(runs: dict[str, list[Path]]) -> None:
     for m, rs in runs.items():
         final, speed = statistics.fmean(finals[m]), statistics.fmean(speeds[m])
         ratio_final = f"{final / base_final:.2f}" if base_final else "-"
+        diff_final = f"{final - base_final:+.0f}" if base_final is not None else "-"
         ratio_speed = f"{speed / base_speed:.2f}" if base_speed else "-"
         stale = statistics.fmean(stale_fraction(r) for r in rs)
-        cells = [fmt(finals[m]), ratio_final, f"{speed:.1f}", ratio_speed, f"{stale:.1%}"]
+        cells = [
+            fmt(finals[m]),
+            diff_final,
+            ratio_final,
+            f"{speed:.1f}",
+            ratio_speed,
+            f"{stale:.1%}",
+        ]
         print(f"| {m} | " + " | ".join(cells) + " |")
 
 
@@ -101,6 +117,7 @@ def main() -> None:
     parser.add_argument("--eval-interval", type=int, default=1000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--modes", nargs="+", choices=list(MODES), default=list(MODES))
+    parser.add_argument("--set", action="append", default=[], help="override for every run")
     parser.add_argument("--out", type=Path, default=Path("runs/bench-learning"))
     args = parser.parse_args()
     runs = {m: [train(args.config, args.out, m, s, args) for s in args.seeds] for m in args.modes}

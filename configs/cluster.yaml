@@ -11,9 +11,12 @@ env:
   id: Pendulum-v1
   max_episode_steps: 200
 algo:
-  actor_lr: {start: 3.0e-4, end: 3.0e-4}
-  critic_lr: {start: 3.0e-4, end: 3.0e-4}
-  alpha_lr: {start: 3.0e-4, end: 3.0e-4}
+  # Pendulum learns in thousands of updates, not a million: smaller nets and faster rates than
+  # Table 2 (configs/merge.yaml keeps the paper's).
+  hidden_layers: 2
+  actor_lr: {start: 1.0e-3, end: 1.0e-3}
+  critic_lr: {start: 1.0e-3, end: 1.0e-3}
+  alpha_lr: {start: 1.0e-3, end: 1.0e-3}
   tau: 0.005
   reward_scale: 1.0
 buffer:
@@ -27,6 +30,6 @@ topology:
 eval:
   interval_updates: 1000
 budget:
-  updates: 4000
+  updates: 5000
 cluster:
   listen: ["tcp/127.0.0.1:7447"]

@@ -15,7 +15,7 @@ import torch
 
 from pabal.algo.dsac import DSACModel, DSACOptimizer
 from pabal.algo.networks import TanhGaussianPolicy
-from pabal.config import ConfigError, EnvConfig, TrainConfig
+from pabal.config import ConfigError, EnvConfig, TrainConfig, batch_shares
 from pabal.replay import ReplayBuffer
 from pabal.roles.actor import ActorRole, Demonstrator
 from pabal.roles.buffer import BufferRole, SampleToInsertRatio
@@ -140,25 +140,37 @@ def build_buffer(
 
 
 def build_learner(
-    cfg: TrainConfig, index: int, model: DSACModel, transport: Transport, num_buffers: int
+    cfg: TrainConfig,
+    index: int,
+    model: DSACModel,
+    transport: Transport,
+    num_buffers: int,
+    num_learners: int,
 ) -> LearnerRole:
+    sync = cfg.owner.combine == "sync"
+    shares = batch_shares(cfg.algo.batch_size, num_learners if sync else 1)
     return LearnerRole(
         index,
         model,
         transport,
         num_buffers=num_buffers,
-        batch_size=cfg.algo.batch_size,
+        batch_size=shares[index if sync else 0],
         gradients_per_version=cfg.learner.gradients_per_version,
+        delay_by_version=sync,
         seed=cfg.run.seed + 3000 * (index + 1),
     )
 
 
-def build_owner(cfg: TrainConfig, model: DSACModel, transport: Transport) -> ParameterOwnerRole:
+def build_owner(
+    cfg: TrainConfig, model: DSACModel, transport: Transport, num_learners: int
+) -> ParameterOwnerRole:
     optimizer = DSACOptimizer(model, total_updates=cfg.budget.updates)
     return ParameterOwnerRole(
         model,
         optimizer,
         transport,
+        combine=cfg.owner.combine,
+        learners=num_learners,
         max_staleness=cfg.owner.max_staleness,
         publish_interval=cfg.owner.publish_interval,
     )

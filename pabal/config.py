@@ -127,17 +127,23 @@ class ActorConfig(Strict):
 class LearnerConfig(Strict):
     """How learners pace themselves against the parameter owner."""
 
-    # Gradients a learner computes on one weight version before it waits for newer weights.
-    # Keeps learners from flooding a slower owner with gradients that would only go stale.
+    # async only: gradients a learner computes on one weight version before it waits for newer
+    # weights. Keeps learners from flooding a slower owner with gradients that would go stale.
     gradients_per_version: int = Field(default=1, ge=1)
 
 
 class OwnerConfig(Strict):
-    """How the parameter owner treats gradients and broadcasts weights."""
+    """How the parameter owner turns gradients into updates and broadcasts weights."""
 
-    # Broadcast weights every k applied updates.
+    # "sync": all learners compute on the same version, each on its share of algo.batch_size,
+    # and the owner averages the shares into one Adam step (synchronous data parallelism), so an
+    # update is single mode's update whatever the topology. "async": every gradient is one Adam
+    # step on arrival, computed on whatever version its learner held (the paper's PABAL).
+    combine: Literal["sync", "async"] = "sync"
+    # async only: broadcast weights every k applied updates (sync broadcasts every version).
     publish_interval: int = Field(default=1, ge=1)
-    # Drop gradients computed on weights more than this many versions old (counted).
+    # async only: drop gradients computed on weights more than this many versions old
+    # (counted); sync drops every gradient not computed on the current version.
     max_staleness: int = Field(default=32, ge=0)
 
 
@@ -287,21 +293,46 @@ class TrainConfig(Strict):
         return self
 
     @model_validator(mode="after")
-    def _learners_can_keep_up_with_broadcasts(self) -> TrainConfig:
-        """A learner waits for new weights after `gradients_per_version` gradients; if all the
-        learners together send fewer than `publish_interval` per broadcast, they wait for
+    def _pacing_fits_the_topology(self) -> TrainConfig:
+        """sync needs a broadcast per version and a share of the batch per learner; in async a
+        learner waits for new weights after `gradients_per_version` gradients, so if all the
+        learners together send fewer than `publish_interval` per broadcast they wait for
         weights that are never sent (only a 1 s pacing timeout moves them on)."""
-        sent = self.topology.learners * self.learner.gradients_per_version
-        needed = -(-self.owner.publish_interval // self.topology.learners)  # ceiling
-        if self.mode == "cluster" and self.owner.publish_interval > sent:
+        if self.mode != "cluster":
+            return self
+        learners, per_version = self.topology.learners, self.learner.gradients_per_version
+        interval = self.owner.publish_interval
+        if self.owner.combine == "sync":
+            if interval != 1 or per_version != 1:
+                raise ValueError(
+                    f"owner.publish_interval ({interval}) and learner.gradients_per_version "
+                    f"({per_version}) must be 1 with owner.combine sync (it publishes every "
+                    "version and takes one share from each learner): set them to 1, or "
+                    "owner.combine to async"
+                )
+            if self.algo.batch_size < learners:
+                raise ValueError(
+                    f"algo.batch_size ({self.algo.batch_size}) is smaller than topology.learners "
+                    f"({learners}): with owner.combine sync each learner computes on a share of "
+                    "the batch; raise algo.batch_size or lower topology.learners"
+                )
+            return self
+        sent = learners * per_version
+        if interval > sent:
             raise ValueError(
-                f"owner.publish_interval ({self.owner.publish_interval}) exceeds the gradients "
-                f"the learners send per broadcast (topology.learners {self.topology.learners} "
-                f"x learner.gradients_per_version {self.learner.gradients_per_version} = "
-                f"{sent}): set owner.publish_interval to {sent} or less, or "
-                f"learner.gradients_per_version to {needed}"
+                f"owner.publish_interval ({interval}) exceeds the gradients the learners send "
+                f"per broadcast (topology.learners {learners} x learner.gradients_per_version "
+                f"{per_version} = {sent}): set owner.publish_interval to {sent} or less, or "
+                f"learner.gradients_per_version to {-(-interval // learners)}"
             )
         return self
+
+
+def batch_shares(batch_size: int, learners: int) -> list[int]:
+    """Each learner's share of one update's batch under owner.combine sync (sizes differ by at
+    most one and sum to batch_size)."""
+    base, extra = divmod(batch_size, learners)
+    return [base + (1 if i < extra else 0) for i in range(learners)]
 
 
 def role_counts(cfg: TrainConfig) -> dict[str, int]:

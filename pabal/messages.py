@@ -44,11 +44,13 @@ class TransitionChunk:
 
 @dataclass(frozen=True)
 class GradientMessage:
-    """Flat gradients from a learner, tagged with the weights (incarnation, version) used."""
+    """Flat gradients from a learner, tagged with the weights (incarnation, version) used and
+    the number of transitions they average over (the owner weighs shares of a batch by it)."""
 
     learner: int
     incarnation: int
     version: int
+    samples: int
     critic: np.ndarray
     policy: np.ndarray | None
     log_alpha: np.ndarray | None

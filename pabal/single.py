@@ -54,8 +54,10 @@ class SingleProcessTrainer:
         env = builder.make_env(cfg.env)  # the actor's; it rebuilds it after a failure
         self.eval_env = builder.make_env(cfg.env, for_eval=True)
         self.model = builder.build_model(cfg, env, device)
-        self.owner = builder.build_owner(cfg, self.model, self.transport)
-        self.learner = builder.build_learner(cfg, 0, self.model, self.transport, num_buffers=1)
+        self.owner = builder.build_owner(cfg, self.model, self.transport, num_learners=1)
+        self.learner = builder.build_learner(
+            cfg, 0, self.model, self.transport, num_buffers=1, num_learners=1
+        )
         self.buffer = builder.build_buffer(cfg, 0, env, self.transport, num_buffers=1)
         self.actor = builder.build_actor(cfg, 0, env, self.transport, num_buffers=1)
         self.evaluator = builder.build_evaluator(cfg, self.eval_env, self.transport)

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from pabal.cli.launch import main
-from pabal.config import ConfigError, TrainConfig, dump_config, load_config
+from pabal.config import ConfigError, TrainConfig, batch_shares, dump_config, load_config
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -112,6 +112,7 @@ def test_cli_dry_run_prints_resolved_config(tmp_path, capsys):
 def test_learners_must_send_enough_gradients_per_broadcast(learners, per_version, interval, ok):
     sets = [
         "mode=cluster",
+        "owner.combine=async",
         f"topology.learners={learners}",
         f"learner.gradients_per_version={per_version}",
         f"owner.publish_interval={interval}",
@@ -122,3 +123,24 @@ def test_learners_must_send_enough_gradients_per_broadcast(learners, per_version
         with pytest.raises(ConfigError, match=r"owner\.publish_interval .* exceeds"):
             load_config(None, sets)
     load_config(None, ["mode=single", *sets[1:]])  # one process: the learner never waits
+
+
+@pytest.mark.parametrize(
+    ("sets", "match"),
+    [
+        (["owner.publish_interval=2"], r"owner\.publish_interval \(2\) .* must be 1"),
+        (["learner.gradients_per_version=3"], r"gradients_per_version \(3\) must be 1"),
+        (["algo.batch_size=4", "topology.learners=6"], r"algo\.batch_size \(4\) is smaller"),
+    ],
+)
+def test_sync_combine_rejects_async_pacing_and_tiny_batches(sets, match):
+    with pytest.raises(ConfigError, match=match):
+        load_config(None, ["mode=cluster", "owner.combine=sync", *sets])
+    load_config(None, ["mode=cluster", "owner.combine=async", *sets[:1]])
+
+
+@pytest.mark.parametrize(("batch", "learners"), [(256, 1), (256, 6), (7, 7), (10, 4)])
+def test_batch_shares_sum_to_the_batch_and_differ_by_at_most_one(batch, learners):
+    shares = batch_shares(batch, learners)
+    assert sum(shares) == batch and len(shares) == learners
+    assert max(shares) - min(shares) <= 1 and min(shares) >= 1

@@ -10,6 +10,7 @@ import torch
 from pabal.algo.dsac import (
     DSACModel,
     DSACOptimizer,
+    average_gradients,
     compute_gradients,
     cosine_lr,
     gaussian_td_loss,
@@ -200,3 +201,28 @@ def test_wire_tensor_views_read_only_arrays_quietly():
         warnings.simplefilter("error")
         t = wire_tensor(a)
     assert t.tolist() == [0.0, 1.0, 2.0, 3.0]
+
+
+@pytest.mark.parametrize("name", ["dsac", "dsac-t"])
+@pytest.mark.parametrize("sizes", [[64], [40, 24], [22, 21, 21]])
+def test_the_weighted_mean_of_shares_is_the_whole_batch_gradient(monkeypatch, name, sizes):
+    """What sync learners rely on: shares of a batch, averaged by size, give the gradients of
+    the batch (with the sampling noise held at zero, since shares draw their own)."""
+    model, batch = make_model(name=name), make_batch(64)
+    model.mean_std.data.fill_(1.5)  # DSAC-T's running sigma, past its first (per-batch) value
+    monkeypatch.setattr(torch, "randn", lambda shape, **kw: torch.zeros(shape))
+    whole = compute_gradients(model, batch, step=0)
+    bounds = torch.tensor([0, *sizes]).cumsum(0).tolist()
+    shares = [Batch(*(x[a:b] for x in batch)) for a, b in zip(bounds, bounds[1:], strict=False)]
+    mean = average_gradients([compute_gradients(model, b, step=0) for b in shares], sizes)
+    for group in ("critic", "policy", "log_alpha", "batch_mean_std"):
+        assert torch.allclose(getattr(mean, group), getattr(whole, group), atol=1e-5), group
+
+
+def test_gradients_of_different_versions_are_not_averaged():
+    model, batch = make_model(), make_batch(8)
+    a = compute_gradients(model, batch, step=0)
+    model.version += 1
+    b = compute_gradients(model, batch, step=0)
+    with pytest.raises(ValueError, match="versions"):
+        average_gradients([a, b], [8, 8])

@@ -12,12 +12,13 @@ import torch
 from pabal.algo.dsac import DSACModel, DSACOptimizer
 from pabal.config import AlgoConfig
 from pabal.messages import GradientMessage, WeightsMessage
+from pabal.roles import parameter_owner
 from pabal.roles.parameter_owner import MAX_ABS_GRADIENT, ParameterOwnerRole
 from pabal.transport.base import Channel
 from pabal.transport.inproc import InProcTransport
 
 
-def owner(max_staleness=2, publish_interval=1):
+def owner(max_staleness=2, publish_interval=1, combine="async", learners=3):
     torch.manual_seed(0)
     cfg = AlgoConfig(hidden_layers=1, hidden_units=8)
     model = DSACModel(3, torch.tensor([-1.0]), torch.tensor([1.0]), cfg)
@@ -27,6 +28,8 @@ def owner(max_staleness=2, publish_interval=1):
         model,
         DSACOptimizer(model, total_updates=100),
         transport,
+        combine=combine,
+        learners=learners,
         max_staleness=max_staleness,
         publish_interval=publish_interval,
     )
@@ -39,6 +42,7 @@ def gradient(role: ParameterOwnerRole, version=None, **changes) -> GradientMessa
         learner=0,
         incarnation=role.model.incarnation,
         version=role.version if version is None else version,
+        samples=64,
         critic=np.full(flat["critic"].numel(), 0.01, np.float32),
         policy=np.full(flat["policy"].numel(), 0.01, np.float32),
         log_alpha=np.zeros(1, np.float32),
@@ -78,6 +82,8 @@ def test_a_gradient_of_a_former_owner_life_is_dropped():
         lambda g: {"log_alpha": None},  # policy without alpha
         lambda g: {"version": 5},  # from the future of this life
         lambda g: {"version": -1},
+        lambda g: {"samples": 0},
+        lambda g: {"learner": 3},  # only learners 0-2 exist
     ],
 )
 def test_malformed_gradients_are_rejected_and_counted(change):
@@ -103,3 +109,45 @@ def test_weights_are_broadcast_every_publish_interval():
         got += weights.drain()  # weights are keep-last: look after every update
     assert [w.version for w in got] == [2, 4]
     assert all(w.incarnation == 7 for w in got)
+
+
+def share(role: ParameterOwnerRole, learner: int, value: float, samples: int) -> GradientMessage:
+    n = role.model.flat["critic"].numel()
+    return gradient(role, learner=learner, samples=samples, critic=np.full(n, value, np.float32))
+
+
+def test_sync_applies_one_update_of_the_sample_weighted_mean_once_every_share_is_in():
+    role, _ = owner(combine="sync", learners=3)
+    reference, _ = owner(combine="async", learners=1)
+    assert role.apply(share(role, 0, 1.0, 100))
+    assert role.apply(share(role, 1, 2.0, 100))
+    assert role.version == 0  # still waiting for learner 2
+    assert role.apply(share(role, 2, 4.0, 50))
+    assert role.version == 1
+    mean = (100 * 1.0 + 100 * 2.0 + 50 * 4.0) / 250
+    reference.apply(share(reference, 0, mean, 250))
+    assert torch.allclose(role.model.flat["critic"].data, reference.model.flat["critic"].data)
+    assert torch.allclose(role.model.flat["policy"].data, reference.model.flat["policy"].data)
+
+
+def test_sync_drops_shares_of_any_older_version_and_a_repeat_replaces_a_share():
+    role, _ = owner(combine="sync", learners=2, max_staleness=32)
+    role.apply(share(role, 0, 1.0, 10))
+    role.apply(share(role, 1, 1.0, 10))
+    assert not role.apply(gradient(role, version=0, learner=0))
+    assert role.stale_dropped == 1  # max_staleness is async's: sync takes the current version
+    role.apply(share(role, 0, 1.0, 10))
+    role.apply(share(role, 0, 5.0, 10))  # the same learner again: no second share
+    assert role.version == 1 and len(role._round) == 1
+
+
+def test_a_sync_round_missing_a_learner_is_applied_after_the_timeout(monkeypatch):
+    role, _ = owner(combine="sync", learners=3)
+    clock = [100.0]
+    monkeypatch.setattr(parameter_owner.time, "monotonic", lambda: clock[0])
+    role.apply(share(role, 0, 1.0, 10))
+    role.step()
+    assert role.version == 0
+    clock[0] += parameter_owner.ROUND_TIMEOUT_S + 0.1
+    role.step()
+    assert role.version == 1 and role.partial_rounds == 1

@@ -149,6 +149,35 @@ def compute_gradients(
     )
 
 
+def average_gradients(grads: list[Gradients], samples: list[int]) -> Gradients:
+    """The gradients of the mean loss over the union of the batches: each loss is a batch
+    mean, so that is the sample-weighted mean of the batches' gradients (one version only)."""
+    versions = {g.version for g in grads}
+    if len(versions) != 1 or len({g.policy is None for g in grads}) != 1:
+        raise ValueError(f"cannot average gradients of versions {sorted(versions)}")
+    w = torch.tensor(samples, dtype=torch.float32) / sum(samples)
+
+    def mean(tensors: list[torch.Tensor]) -> torch.Tensor:
+        stacked = torch.stack(tensors)
+        return (stacked * w.to(stacked.device).view(-1, *[1] * (stacked.dim() - 1))).sum(0)
+
+    with_policy = grads[0].policy is not None
+    keys = {k for g in grads for k in g.stats}
+    stats = {
+        k: sum(float(wi) * g.stats[k] for wi, g in zip(w, grads, strict=True) if k in g.stats)
+        / sum(float(wi) for wi, g in zip(w, grads, strict=True) if k in g.stats)
+        for k in keys
+    }
+    return Gradients(
+        version=grads[0].version,
+        critic=mean([g.critic for g in grads]),
+        policy=mean([g.policy for g in grads]) if with_policy else None,
+        log_alpha=mean([g.log_alpha for g in grads]) if with_policy else None,
+        batch_mean_std=mean([g.batch_mean_std for g in grads]),
+        stats=stats,
+    )
+
+
 def _autocast(model: DSACModel, cfg: AlgoConfig) -> torch.autocast:
     device = model.log_alpha.device.type
     return torch.autocast(device, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")

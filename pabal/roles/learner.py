@@ -33,6 +33,7 @@ class LearnerRole:
         batch_size: int,
         seed: int,
         gradients_per_version: int = 1,
+        delay_by_version: bool = False,
     ) -> None:
         self.index = index
         self.model = model
@@ -42,6 +43,10 @@ class LearnerRole:
         self.device = model.log_alpha.device
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self.gradients_per_version = gradients_per_version
+        # sync: every learner computes on every version, so all agree on the policy delay by
+        # the version; async learners see versions skip and count their own gradients instead.
+        self.delay_by_version = delay_by_version
+        self._prefetched: Batch[np.ndarray] | None = None
         self._on_version: tuple[tuple[int, int], int] = ((-1, -1), 0)
         self._last_gradient_at = 0.0
         self.waiting = 0  # steps spent waiting for newer weights
@@ -73,17 +78,15 @@ class LearnerRole:
         count = count if done_on == weights else 0
         if count >= self.gradients_per_version and not self._pace_expired():
             self.waiting += 1
+            if self._prefetched is None:  # fetch the next batch while the owner updates
+                self._prefetched = self._fetch()
             return False
-        batch = self._fetch()
+        batch, self._prefetched = self._prefetched or self._fetch(), None
         if batch is None:
             self.starved += 1
             return False
-        if not self._fits(batch):
-            self.rejected += 1
-            return False
-        grads = compute_gradients(
-            self.model, self._to_torch(batch), self.generator, step=self.steps
-        )
+        step = None if self.delay_by_version else self.steps
+        grads = compute_gradients(self.model, self._to_torch(batch), self.generator, step=step)
         self.transport.publish(Channel.GRADIENTS, self._message(grads))
         self._on_version = (weights, count + 1)
         self._last_gradient_at = time.monotonic()
@@ -91,14 +94,18 @@ class LearnerRole:
         return True
 
     def _fetch(self) -> Batch[np.ndarray] | None:
+        """The next buffer's batch (round robin); None if none had one of the right shape."""
         for _ in range(self.num_buffers):
             index = self._next_buffer
             self._next_buffer = (self._next_buffer + 1) % self.num_buffers
             reply: BatchReply | None = self.transport.request(
                 Channel.BATCH, index, BatchRequest(self.batch_size)
             )
-            if reply is not None and reply.batch is not None:
+            if reply is None or reply.batch is None:
+                continue
+            if self._fits(reply.batch):
                 return reply.batch
+            self.rejected += 1
         return None
 
     def _pace_expired(self) -> bool:
@@ -123,6 +130,7 @@ class LearnerRole:
             learner=self.index,
             incarnation=self.model.incarnation,
             version=grads.version,
+            samples=self.batch_size,
             critic=host(grads.critic),
             policy=host(grads.policy),
             log_alpha=host(grads.log_alpha),

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any
+import time
+from typing import Any, Literal
 
 import numpy as np
 import torch
 
-from pabal.algo.dsac import DSACModel, DSACOptimizer, Gradients
+from pabal.algo.dsac import DSACModel, DSACOptimizer, Gradients, average_gradients
 from pabal.algo.flat import wire_tensor
 from pabal.messages import GradientMessage, WeightsMessage
 from pabal.transport.base import Channel, Transport
@@ -15,10 +16,19 @@ from pabal.transport.base import Channel, Transport
 # Larger entries would overflow Adam's float32 second moment (g^2 > 3.4e38) and kill those
 # coordinates for good; anything below is left to Adam, which is invariant to gradient scale.
 MAX_ABS_GRADIENT = 1e15
+# sync: a round still missing some learners' shares this long after its first one is applied
+# with the shares it has, so a dead or restarting learner slows training but does not stop it.
+ROUND_TIMEOUT_S = 2.0
 
 
 class ParameterOwnerRole:
-    """Applies gradients in arrival order; drops those computed on weights too old to trust."""
+    """Turns gradients into updates; drops those computed on weights too old to trust.
+
+    combine "async": each gradient is one update on arrival, if at most `max_staleness`
+    versions old. combine "sync": each of the `learners` sends one share of a batch computed on
+    the current version; the owner applies their sample-weighted mean as one update when all
+    shares are in (or `ROUND_TIMEOUT_S` after the first), and drops shares of older versions.
+    """
 
     def __init__(
         self,
@@ -26,17 +36,24 @@ class ParameterOwnerRole:
         optimizer: DSACOptimizer,
         transport: Transport,
         *,
-        max_staleness: int,
-        publish_interval: int,
+        combine: Literal["sync", "async"] = "sync",
+        learners: int = 1,
+        max_staleness: int = 0,
+        publish_interval: int = 1,
     ) -> None:
         self.model = model
         self.optimizer = optimizer
         self.transport = transport
-        self.max_staleness = max_staleness
+        self.combine = combine
+        self.learners = learners
+        self.max_staleness = max_staleness if combine == "async" else 0
         self.publish_interval = publish_interval
         self.stale_dropped = 0
         self.rejected = 0
+        self.partial_rounds = 0
         self.last_stats: dict[str, float] = {}
+        self._round: dict[int, GradientMessage] = {}  # sync: this version's shares by learner
+        self._round_opened = 0.0
         self._inbox = transport.subscribe(Channel.GRADIENTS)
 
     @property
@@ -44,13 +61,17 @@ class ParameterOwnerRole:
         return self.model.version
 
     def step(self) -> bool:
-        """Apply every gradient that has arrived; publish weights every `publish_interval`."""
+        """Take every gradient that has arrived, then close a sync round that waited too long."""
         messages: list[GradientMessage] = self._inbox.drain()
         for msg in messages:
             self.apply(msg)
+        if self._round and time.monotonic() - self._round_opened > ROUND_TIMEOUT_S:
+            self.partial_rounds += 1
+            self._close_round()
         return bool(messages)
 
     def apply(self, msg: GradientMessage) -> bool:
+        """Accept a gradient (into an update or the current round); False if dropped."""
         if not self._fits(msg):
             self.rejected += 1
             return False
@@ -58,11 +79,30 @@ class ParameterOwnerRole:
         if stale or msg.incarnation != self.model.incarnation:
             self.stale_dropped += 1
             return False
-        self.optimizer.apply(_to_gradients(msg, self.model.log_alpha.device))
-        self.last_stats = {**self.last_stats, **msg.stats}  # policy stats come every delay
+        if self.combine == "async":
+            self._update([msg])
+            return True
+        if not self._round:
+            self._round_opened = time.monotonic()
+        self._round[msg.learner] = msg  # a learner's repeat for the version replaces its share
+        if len(self._round) >= self.learners:
+            self._close_round()
+        return True
+
+    def _close_round(self) -> None:
+        shares, self._round = list(self._round.values()), {}
+        self._update(shares)
+
+    def _update(self, messages: list[GradientMessage]) -> None:
+        device = self.model.log_alpha.device
+        grads = [_to_gradients(m, device) for m in messages]
+        combined = (
+            grads[0] if len(grads) == 1 else average_gradients(grads, [m.samples for m in messages])
+        )
+        self.optimizer.apply(combined)
+        self.last_stats = {**self.last_stats, **combined.stats}  # policy stats come every delay
         if self.version % self.publish_interval == 0:
             self.publish()
-        return True
 
     def _fits(self, msg: GradientMessage) -> bool:
         """Sizes match the model, values are finite, and the version is not from the future."""
@@ -77,7 +117,7 @@ class ParameterOwnerRole:
                 return False
             if group != "mean_std" and array.size and np.abs(array).max() > MAX_ABS_GRADIENT:
                 return False
-        if msg.version < 0:
+        if msg.version < 0 or msg.samples < 1 or not 0 <= msg.learner < self.learners:
             return False
         return msg.incarnation != self.model.incarnation or msg.version <= self.version
 

@@ -113,7 +113,8 @@ class LearnerDriver:
         model = builder.build_model(cfg, env, device)
         env.close()
         model.version = -1  # unknown until the owner's weights arrive
-        self.role = builder.build_learner(cfg, index, model, transport, cfg.topology.buffers)
+        t = cfg.topology
+        self.role = builder.build_learner(cfg, index, model, transport, t.buffers, t.learners)
 
     def step(self) -> bool:
         return self.role.step()
@@ -141,7 +142,7 @@ class OwnerDriver:
         device = builder.resolve_device(cfg.run.device)
         self.model = builder.build_model(cfg, env, device)
         env.close()
-        self.role = builder.build_owner(cfg, self.model, transport)
+        self.role = builder.build_owner(cfg, self.model, transport, cfg.topology.learners)
         # Each life of the owner gets a larger incarnation than the last (see WeightsMessage).
         self.model.incarnation = time.time_ns() // 1000
         self.directory = Path(cfg.run.dir) / cfg.run.name / "checkpoints"
@@ -195,6 +196,7 @@ class OwnerDriver:
             "updates": r.version,
             "weight_version": r.version,
             "stale_dropped": r.stale_dropped,
+            "partial_rounds": r.partial_rounds,
             "rejected": r.rejected,
             "resumed_from": self.resumed_from,
             "checkpoint_errors": self.checkpoint_errors,

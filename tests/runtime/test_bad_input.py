@@ -85,7 +85,7 @@ def chunk(n: int, obs_dim: int = 3, rewards: int | None = None) -> TransitionChu
 def gradient(critic: int, policy: int | None = None) -> GradientMessage:
     ones = np.ones(max(critic, policy or 0), np.float32)
     head = None if policy is None else ones[:policy]
-    return GradientMessage(0, 0, 0, ones[:critic], head, None, ones[:1], {"loss": 1.0})
+    return GradientMessage(0, 0, 0, 256, ones[:critic], head, None, ones[:1], {"loss": 1.0})
 
 
 # A well-formed message per channel: what each kind of damage starts from.

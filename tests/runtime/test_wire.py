@@ -42,12 +42,13 @@ def chunk(n: int = 3) -> TransitionChunk:
 EXAMPLES = [
     chunk(),
     GradientMessage(
-        0, 0, 7, np.ones(5, np.float32), None, None, np.zeros(1, np.float32), {"a": 1.0}
+        0, 0, 7, 64, np.ones(5, np.float32), None, None, np.zeros(1, np.float32), {"a": 1.0}
     ),
     GradientMessage(
         2,
         0,
         8,
+        43,
         np.ones(5, np.float32),
         np.ones(3, np.float32),
         np.ones(1, np.float32),
