@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -213,7 +214,7 @@ def test_the_weighted_mean_of_shares_is_the_whole_batch_gradient(monkeypatch, na
     monkeypatch.setattr(torch, "randn", lambda shape, **kw: torch.zeros(shape))
     whole = compute_gradients(model, batch, step=0)
     bounds = torch.tensor([0, *sizes]).cumsum(0).tolist()
-    shares = [Batch(*(x[a:b] for x in batch)) for a, b in zip(bounds, bounds[1:], strict=False)]
+    shares = [Batch(*(x[a:b] for x in batch)) for a, b in itertools.pairwise(bounds)]
     mean = average_gradients([compute_gradients(model, b, step=0) for b in shares], sizes)
     for group in ("critic", "policy", "log_alpha", "batch_mean_std"):
         assert torch.allclose(getattr(mean, group), getattr(whole, group), atol=1e-5), group
