@@ -21,8 +21,8 @@ from typing import Any, Literal
 import msgpack
 import numpy as np
 
-from pabal import messages
 from pabal.messages import SCHEMA_VERSION, Batch
+from pabal.transport.channels import CHANNELS
 
 # Larger arrays are refused outright (a full weight broadcast of the paper's nets is ~5 MB).
 MAX_ARRAY_BYTES = 64 << 20
@@ -51,20 +51,12 @@ class Envelope:
     body: Any
 
 
-# Every type that may travel, by name.
+# Every type that may travel, by name: what the channels carry and answer.
 WIRE_TYPES: dict[str, type] = {
     cls.__name__: cls
-    for cls in (
-        messages.TransitionChunk,
-        messages.GradientMessage,
-        messages.WeightsMessage,
-        messages.EpisodeMessage,
-        messages.EvalMessage,
-        messages.Heartbeat,
-        messages.BatchRequest,
-        messages.BatchReply,
-        messages.Control,
-    )
+    for spec in CHANNELS.values()
+    for cls in (spec.message, spec.reply)
+    if cls is not None
 }
 
 

@@ -17,7 +17,7 @@ from pabal.config import ROLES, TrainConfig, placement
 from pabal.messages import EpisodeMessage, EvalMessage, Heartbeat
 from pabal.roles.evaluator import outcome_rates
 from pabal.runtime.telemetry import HEARTBEAT_INTERVAL_S
-from pabal.transport.inproc import KEEP_LAST
+from pabal.transport.channels import KEEP_LAST
 
 # Two and a half missed heartbeats: late. `cluster.heartbeat_timeout_s` without one: dead.
 LATE_AFTER_S = 2.5 * HEARTBEAT_INTERVAL_S

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -46,7 +47,7 @@ class LearnerRole:
         # sync: every learner computes on every version, so all agree on the policy delay by
         # the version; async learners see versions skip and count their own gradients instead.
         self.delay_by_version = delay_by_version
-        self._prefetched: Batch[np.ndarray] | None = None
+        self._pending: Callable[[], BatchReply | None] | None = None  # the next batch's request
         self._on_version: tuple[tuple[int, int], int] = ((-1, -1), 0)
         self._last_gradient_at = 0.0
         self.waiting = 0  # steps spent waiting for newer weights
@@ -78,10 +79,8 @@ class LearnerRole:
         count = count if done_on == weights else 0
         if count >= self.gradients_per_version and not self._pace_expired():
             self.waiting += 1
-            if self._prefetched is None:  # fetch the next batch while the owner updates
-                self._prefetched = self._fetch()
             return False
-        batch, self._prefetched = self._prefetched or self._fetch(), None
+        batch = self._fetch()
         if batch is None:
             self.starved += 1
             return False
@@ -94,19 +93,25 @@ class LearnerRole:
         return True
 
     def _fetch(self) -> Batch[np.ndarray] | None:
-        """The next buffer's batch (round robin); None if none had one of the right shape."""
+        """A batch from the buffers in turn (None if none had one of the right shape). The next
+        request goes out before this one's batch is used, so its reply travels meanwhile."""
+        batch = None
         for _ in range(self.num_buffers):
-            index = self._next_buffer
-            self._next_buffer = (self._next_buffer + 1) % self.num_buffers
-            reply: BatchReply | None = self.transport.request(
-                Channel.BATCH, index, BatchRequest(self.batch_size)
-            )
+            pending, self._pending = self._pending or self._ask_next_buffer(), None
+            reply = pending()
             if reply is None or reply.batch is None:
                 continue
             if self._fits(reply.batch):
-                return reply.batch
+                batch = reply.batch
+                break
             self.rejected += 1
-        return None
+        self._pending = self._ask_next_buffer()
+        return batch
+
+    def _ask_next_buffer(self) -> Callable[[], BatchReply | None]:
+        index = self._next_buffer
+        self._next_buffer = (index + 1) % self.num_buffers
+        return self.transport.request(Channel.BATCH, index, BatchRequest(self.batch_size))
 
     def _pace_expired(self) -> bool:
         """No newer weights for a while: the owner may have dropped our gradients, so go on

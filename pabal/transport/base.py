@@ -1,29 +1,18 @@
 """The interface every transport implements: named channels, optional per-index addressing.
 
 Roles talk only through this, so the same role classes run in one process (`InProcTransport`)
-or as separate processes over Zenoh. Channel names are the logical wiring; a transport maps
-them to its own addresses.
+or as separate processes over Zenoh. The channels and their delivery rules are declared in
+`pabal.transport.channels`; a transport maps them to its own addresses.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from enum import StrEnum
 from typing import Any, Protocol
 
+from pabal.transport.channels import Channel
 
-class Channel(StrEnum):
-    """Who sends what to whom."""
-
-    TRANSITIONS = "transitions"  # actor -> buffer[i]: TransitionChunk
-    BATCH = "batch"  # learner -> buffer[i], a request answered with a Batch (or None)
-    GRADIENTS = "gradients"  # learner -> parameter owner: GradientMessage
-    WEIGHTS = "weights"  # parameter owner -> learners: WeightsMessage, every group
-    POLICY = "policy"  # parameter owner -> actors and evaluator: WeightsMessage, policy only
-    EPISODES = "episodes"  # actor -> logger and monitor: EpisodeMessage
-    EVAL = "eval"  # evaluator -> logger and monitor: EvalMessage
-    HEARTBEAT = "heartbeat"  # every process -> launcher and monitor: Heartbeat
-    CONTROL = "control"  # launcher -> every process: Control
+__all__ = ["Channel", "Subscription", "Transport"]
 
 
 class Subscription(Protocol):
@@ -49,8 +38,9 @@ class Transport(Protocol):
     def serve(self, channel: Channel, index: int, handler: Callable[[Any], Any]) -> None:
         """Answer requests on `channel` addressed to `index` with `handler(request)`."""
 
-    def request(self, channel: Channel, index: int, payload: Any) -> Any | None:
-        """Ask the server at `index`; None when it has nothing (or is unreachable)."""
+    def request(self, channel: Channel, index: int, payload: Any) -> Callable[[], Any | None]:
+        """Ask the server at `index` now; calling the result waits for the reply, None when it
+        has nothing (or is unreachable). A caller keeps a request in flight while it works."""
 
     def pump(self) -> None:
         """Answer requests that arrived for `serve` handlers; call it from the role's loop."""

@@ -7,9 +7,7 @@ from collections.abc import Callable
 from typing import Any
 
 from pabal.transport.base import Channel
-
-# Only the newest weights matter: older ones in a queue are superseded, not lost.
-KEEP_LAST = {Channel.WEIGHTS: 1, Channel.POLICY: 1}
+from pabal.transport.channels import KEEP_LAST
 
 
 class InProcSubscription:
@@ -54,9 +52,10 @@ class InProcTransport:
     def serve(self, channel: Channel, index: int, handler: Callable[[Any], Any]) -> None:
         self._handlers[(channel, index)] = handler
 
-    def request(self, channel: Channel, index: int, payload: Any) -> Any | None:
+    def request(self, channel: Channel, index: int, payload: Any) -> Callable[[], Any | None]:
+        """The handler runs when the reply is read, so one process's order stays the caller's."""
         handler = self._handlers.get((channel, index))
-        return None if handler is None else handler(payload)
+        return lambda: None if handler is None else handler(payload)
 
     def pump(self) -> None:
         """Requests are answered synchronously in `request`; nothing waits here."""

@@ -3,47 +3,18 @@
 All keys live under `pabal/<run_id>/`, so two runs on one Zenoh network never hear each
 other, and `pabal/<run_id>/**` is everything a run says (what pabal-monitor subscribes to).
 
-    pabal/<run>/transitions/<buffer>   pub/sub  actor -> buffer i        TransitionChunk
-    pabal/<run>/batch/<buffer>         query    learner -> buffer i      BatchRequest -> BatchReply
-    pabal/<run>/gradients              pub/sub  learners -> owner        GradientMessage
-    pabal/<run>/weights                pub/sub  owner -> learners        WeightsMessage (all groups)
-    pabal/<run>/policy                 pub/sub  owner -> actors, eval    WeightsMessage (policy)
-    pabal/<run>/episodes               pub/sub  actors -> launcher       EpisodeMessage
-    pabal/<run>/eval                   pub/sub  evaluator -> launcher    EvalMessage
-    pabal/<run>/heartbeat/<role>/<i>   pub/sub  every process -> all     Heartbeat
-    pabal/<run>/control                pub/sub  launcher -> every process Control
+    pabal/<run>/<channel>              a broadcast channel (gradients, weights, policy, ...)
+    pabal/<run>/<channel>/<i>          an addressed one, to instance i (transitions, batch)
+    pabal/<run>/heartbeat/<role>/<i>   heartbeats, by sender
+
+What each channel carries and how it is delivered: `pabal.transport.channels.CHANNELS`.
 """
 
 from __future__ import annotations
 
-from pabal.messages import (
-    BatchReply,
-    BatchRequest,
-    Control,
-    EpisodeMessage,
-    EvalMessage,
-    GradientMessage,
-    Heartbeat,
-    TransitionChunk,
-    WeightsMessage,
-)
-from pabal.transport.base import Channel
+from pabal.transport.channels import Channel
 
 ROOT = "pabal"
-
-# What each channel carries; receivers decode against this and reject anything else.
-MESSAGE_TYPES: dict[Channel, type] = {
-    Channel.TRANSITIONS: TransitionChunk,
-    Channel.BATCH: BatchRequest,
-    Channel.GRADIENTS: GradientMessage,
-    Channel.WEIGHTS: WeightsMessage,
-    Channel.POLICY: WeightsMessage,
-    Channel.EPISODES: EpisodeMessage,
-    Channel.EVAL: EvalMessage,
-    Channel.HEARTBEAT: Heartbeat,
-    Channel.CONTROL: Control,
-}
-REPLY_TYPES: dict[Channel, type] = {Channel.BATCH: BatchReply}
 
 
 def prefix(run_id: str) -> str:

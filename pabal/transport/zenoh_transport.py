@@ -23,13 +23,10 @@ import zenoh
 
 from pabal.transport import keys
 from pabal.transport.base import Channel
-from pabal.transport.inproc import KEEP_LAST
+from pabal.transport.channels import CHANNELS, DROPPABLE, KEEP_LAST
 from pabal.wire import WireError, decode, encode
 
 REQUEST_TIMEOUT_S = 2.0
-# Superseded or periodic messages may be dropped under congestion; experience, gradients and
-# results must not be, so their publishers block instead.
-DROPPABLE = {Channel.WEIGHTS, Channel.POLICY, Channel.HEARTBEAT}
 # Inbound queues are bounded in bytes, not messages: room for a message of the wire's largest
 # size and many small ones (a gradient of the paper's nets is ~2 MB, a broadcast ~5 MB).
 QUEUE_BYTES = 128 << 20
@@ -78,7 +75,7 @@ class ZenohSubscription:
     ) -> None:
         self.channel = channel
         self.activity = activity
-        self.expected = keys.MESSAGE_TYPES[channel]
+        self.expected = CHANNELS[channel].message
         self.run = run
         self.max_bytes = max_bytes
         self.payloads: deque[bytes] = deque()
@@ -241,7 +238,7 @@ class ZenohTransport:
     def _answer(self, key_expr: str, channel: Channel, handler: Callable, query: Any) -> None:
         try:
             data = query.payload.to_bytes() if query.payload is not None else b""
-            request = decode(data, keys.MESSAGE_TYPES[channel], self.run).body
+            request = decode(data, CHANNELS[channel].message, self.run).body
         except WireError as exc:
             _count_rejected(self._counts, channel, exc)
             query.reply_err(b"bad request")
@@ -251,18 +248,25 @@ class ZenohTransport:
         self._seq[key_expr] += 1
         query.reply(key_expr, encode(reply, self.run, self.sender, seq))
 
-    def request(self, channel: Channel, index: int, payload: Any) -> Any | None:
+    def request(self, channel: Channel, index: int, payload: Any) -> Callable[[], Any | None]:
         key_expr = keys.key(self.run, channel, index)
         seq = self._seq[key_expr]
         self._seq[key_expr] += 1
         data = encode(payload, self.run, self.sender, seq)
         try:
             replies = self.session.get(key_expr, payload=data, timeout=self.request_timeout_s)
+        except zenoh.ZError:
+            self._counts[f"send_failed/{channel.value}"] += 1
+            return lambda: None
+        return lambda: self._first_reply(channel, replies)
+
+    def _first_reply(self, channel: Channel, replies: Any) -> Any | None:
+        try:
             for reply in replies:
                 if reply.ok is None:
                     continue
                 try:
-                    expected = keys.REPLY_TYPES[channel]
+                    expected = CHANNELS[channel].reply
                     return decode(reply.ok.payload.to_bytes(), expected, self.run).body
                 except WireError as exc:
                     _count_rejected(self._counts, channel, exc)

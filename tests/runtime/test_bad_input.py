@@ -41,7 +41,7 @@ from pabal.messages import (
 )
 from pabal.transport import keys
 from pabal.transport.base import Channel
-from pabal.transport.inproc import KEEP_LAST
+from pabal.transport.channels import CHANNELS, KEEP_LAST
 from pabal.transport.zenoh_transport import session_config
 from pabal.wire import MAX_ARRAY_BYTES, WIRE_TYPES, WireError, decode, encode
 
@@ -180,7 +180,7 @@ def storm(rng: np.random.Generator, total: int) -> list[tuple[str, bytes]]:
 def reason(payload: bytes, channel: Channel) -> str | None:
     """Why the wire refuses `payload` on `channel`, or None when it decodes (a misfit)."""
     try:
-        decode(payload, keys.MESSAGE_TYPES[channel], RUN)
+        decode(payload, CHANNELS[channel].message, RUN)
     except WireError as exc:
         return exc.reason
     return None

@@ -66,9 +66,9 @@ def test_request_reply_and_nobody_home(client):
     pumper = threading.Thread(target=pump)
     pumper.start()
     try:
-        reply = asker.request(Channel.BATCH, 0, BatchRequest(4))
+        reply = asker.request(Channel.BATCH, 0, BatchRequest(4))()
         assert reply is not None and reply.batch.obs.shape == (4, 2) and served == [4]
-        assert asker.request(Channel.BATCH, 7, BatchRequest(4)) is None  # no such buffer
+        assert asker.request(Channel.BATCH, 7, BatchRequest(4))() is None  # no such buffer
     finally:
         stop.set()
         pumper.join()

@@ -1,0 +1,72 @@
+"""Every channel between roles and its delivery rules, declared once.
+
+The in-process and Zenoh transports, the key layout (`keys`), the wire's type registry
+(`wire.WIRE_TYPES`) and the monitor all read this table; nothing else lists channels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+from pabal import messages
+
+
+class Channel(StrEnum):
+    """Logical wiring; see `CHANNELS` for who sends what to whom."""
+
+    TRANSITIONS = "transitions"
+    BATCH = "batch"
+    GRADIENTS = "gradients"
+    WEIGHTS = "weights"
+    POLICY = "policy"
+    EPISODES = "episodes"
+    EVAL = "eval"
+    HEARTBEAT = "heartbeat"
+    CONTROL = "control"
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """What a channel carries and how it may be delivered."""
+
+    route: str  # sender -> receivers, for people
+    message: type  # what receivers decode against; anything else is rejected
+    reply: type | None = None  # a request answered with this (query), not pub/sub
+    addressed: bool = False  # one key per receiving instance (buffer i), not a broadcast
+    keep_last: int | None = None  # only the newest n matter: older ones are superseded
+    droppable: bool = False  # may be dropped under congestion; otherwise publishers block
+
+
+CHANNELS: dict[Channel, ChannelSpec] = {
+    Channel.TRANSITIONS: ChannelSpec("actor -> buffer i", messages.TransitionChunk, addressed=True),
+    Channel.BATCH: ChannelSpec(
+        "learner -> buffer i", messages.BatchRequest, reply=messages.BatchReply, addressed=True
+    ),
+    Channel.GRADIENTS: ChannelSpec("learners -> parameter owner", messages.GradientMessage),
+    Channel.WEIGHTS: ChannelSpec(
+        "parameter owner -> learners (every group)",
+        messages.WeightsMessage,
+        keep_last=1,
+        droppable=True,
+    ),
+    Channel.POLICY: ChannelSpec(
+        "parameter owner -> actors, evaluator (policy only)",
+        messages.WeightsMessage,
+        keep_last=1,
+        droppable=True,
+    ),
+    Channel.EPISODES: ChannelSpec("actors -> launcher, monitor", messages.EpisodeMessage),
+    Channel.EVAL: ChannelSpec("evaluator -> launcher, monitor", messages.EvalMessage),
+    Channel.HEARTBEAT: ChannelSpec(
+        "every process -> launcher, monitor, actors (flow control)",
+        messages.Heartbeat,
+        droppable=True,
+    ),
+    Channel.CONTROL: ChannelSpec("launcher -> every process", messages.Control),
+}
+
+KEEP_LAST: dict[Channel, int] = {
+    c: s.keep_last for c, s in CHANNELS.items() if s.keep_last is not None
+}
+DROPPABLE: frozenset[Channel] = frozenset(c for c, s in CHANNELS.items() if s.droppable)
