@@ -2,7 +2,9 @@
 
 runs/<name>/config.yaml     the resolved config (what `--resume` reads back)
 runs/<name>/metrics.csv     long format: time, env_steps, updates, name, value
-runs/<name>/train.log       human-readable log lines
+runs/<name>/events.jsonl    what happened (start, evaluations, restarts, stop), one JSON object
+                            per line: {"time": unix seconds, "event": kind, **fields}
+runs/<name>/train.log       the same events as lines for people (`EVENT_LINES`)
 runs/<name>/checkpoints/    atomic checkpoints and latest.json
 runs/<name>/tb/             TensorBoard events, when tensorboard is installed
 """
@@ -10,11 +12,42 @@ runs/<name>/tb/             TensorBoard events, when tensorboard is installed
 from __future__ import annotations
 
 import csv
+import json
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pabal.config import ConfigError, TrainConfig, dump_config, load_config
+
+# Every event a run records and its line in train.log; the fields are the placeholders.
+EVENT_LINES: dict[str, str] = {
+    "start": "start at updates={updates} env_steps={env_steps}",  # single-process mode
+    "node_started": "node {node}: started {processes} processes",  # a cluster node
+    "eval": "eval at updates={updates}: best {best_of} of {episodes} = {score:.2f}",
+    "exited": "{process} exited with {code}; restart in {restart_in_s:.1f}s",
+    "restarted": "{process} restarted ({restarts})",
+    "budget_reached": "budget reached at updates={updates}",
+    "interrupted": "interrupted: writing a final checkpoint",
+    "cannot_run": "cannot run: {reason}",
+    "error": "error: {message}",
+    "stop": "stop at updates={updates} env_steps={env_steps}",
+    "node_stopped": "node {node}: stopped",
+}
+SESSION_STARTS = frozenset({"start", "node_started"})
+SESSION_ENDS = frozenset({"stop", "node_stopped"})
+
+
+@dataclass(frozen=True)
+class Event:
+    """One entry of events.jsonl (`time` is unix seconds, 0 until written)."""
+
+    kind: str
+    fields: dict[str, Any] = field(default_factory=dict)
+    time: float = 0.0
+
+    def line(self) -> str:
+        return EVENT_LINES[self.kind].format(**self.fields)
 
 
 class RunDir:
@@ -41,6 +74,7 @@ class RunDir:
         if self._metrics.tell() == 0:
             self._csv.writerow(["time", "env_steps", "updates", "name", "value"])
         self._log = open(root / "train.log", "a")  # noqa: SIM115 (held for the run)
+        self._events = open(root / "events.jsonl", "a")  # noqa: SIM115 (held for the run)
         self._tb = _tensorboard_writer(root / "tb")
 
     @staticmethod
@@ -65,13 +99,36 @@ class RunDir:
                 self._tb.add_scalar(name, value, updates)
         self._metrics.flush()
 
-    def log(self, line: str) -> None:
-        self._log.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {line}\n")
+    def event(self, kind: str, **fields: Any) -> None:
+        """Record an event in events.jsonl and its line in train.log."""
+        line = Event(kind, fields).line()  # an unknown kind or a missing field raises here
+        now = time.time()
+        self._events.write(json.dumps({"time": round(now, 3), "event": kind, **fields}) + "\n")
+        self._events.flush()
+        self._log.write(f"{time.strftime('%Y-%m-%d %H:%M:%S', time.localtime(now))} {line}\n")
         self._log.flush()
+
+    @staticmethod
+    def read_events(root: Path) -> list[Event]:
+        """events.jsonl, skipping a line a killed run left unfinished."""
+        path = root / "events.jsonl"
+        if not path.exists():
+            return []
+        events = []
+        for raw in path.read_text(errors="replace").splitlines():
+            try:
+                entry = json.loads(raw)
+                when, kind = float(entry.pop("time")), str(entry.pop("event"))
+            except (ValueError, KeyError, TypeError, AttributeError):
+                continue
+            if kind in EVENT_LINES:
+                events.append(Event(kind, entry, when))
+        return events
 
     def close(self) -> None:
         self._metrics.close()
         self._log.close()
+        self._events.close()
         if self._tb is not None:
             self._tb.close()
 

@@ -76,7 +76,7 @@ class SingleProcessTrainer:
         progress = TrainingProgress(cfg, enabled=cfg.run.progress)
         stop = StopRequest()
         interrupted = False
-        self.run_dir.log(f"start at updates={self.owner.version} env_steps={self.actor.env_steps}")
+        self.run_dir.event("start", updates=self.owner.version, env_steps=self.actor.env_steps)
         try:
             with progress:
                 while not self._budget_reached():
@@ -91,7 +91,7 @@ class SingleProcessTrainer:
                     )
         except KeyboardInterrupt:
             interrupted = True
-            self.run_dir.log("interrupted: writing a final checkpoint")
+            self.run_dir.event("interrupted")
         finally:
             stop.restore()
         if not interrupted and (
@@ -99,7 +99,7 @@ class SingleProcessTrainer:
         ):
             self._evaluate()
         final_error = self._checkpoint()
-        self.run_dir.log(f"stop at updates={self.owner.version} env_steps={self.actor.env_steps}")
+        self.run_dir.event("stop", updates=self.owner.version, env_steps=self.actor.env_steps)
         return Summary(
             env_steps=self.actor.env_steps,
             updates=self.owner.version,
@@ -157,9 +157,12 @@ class SingleProcessTrainer:
         result = self.evaluator.evaluate(self.actor.env_steps)
         self.evaluations.append(result)
         self.run_dir.write_metrics(self.actor.env_steps, self.owner.version, eval_metrics(result))
-        self.run_dir.log(
-            f"eval at updates={result.version}: best {self.cfg.eval.best_of} of "
-            f"{len(result.returns)} = {result.score:.2f}"
+        self.run_dir.event(
+            "eval",
+            updates=result.version,
+            best_of=self.cfg.eval.best_of,
+            episodes=len(result.returns),
+            score=result.score,
         )
 
     # --------------------------------------------------------- checkpoints
@@ -173,7 +176,7 @@ class SingleProcessTrainer:
                 self.cfg.run.keep_checkpoints,
             )
         except CheckpointError as exc:
-            self.run_dir.log(f"error: {exc}")
+            self.run_dir.event("error", message=str(exc))
             print(f"pabal: error: {exc}", file=sys.stderr)
             return str(exc)
         return None

@@ -126,7 +126,7 @@ def _summary(args: argparse.Namespace) -> int:
     if not is_run_dir(root):
         raise UsageError(
             f"{root}: neither a config file nor a run directory "
-            "(a run directory holds metrics.csv, train.log or config.yaml)"
+            "(a run directory holds metrics.csv, events.jsonl or config.yaml)"
         )
     if args.connect or args.run or args.overrides or args.once:
         raise UsageError("--connect, --run, --set and --once are for watching a cluster")

@@ -1,6 +1,6 @@
 """`pabal-monitor runs/<name>`: what a finished or stopped run did, and its training curves.
 
-Reads only the run directory (config.yaml, metrics.csv, train.log, checkpoints/latest.json),
+Reads only the run directory (config.yaml, metrics.csv, events.jsonl, checkpoints/latest.json),
 so it works the same for single-process and cluster runs, on any machine that has a copy.
 """
 
@@ -8,11 +8,9 @@ from __future__ import annotations
 
 import csv
 import json
-import re
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -24,17 +22,12 @@ from pabal.config import TrainConfig, load_config
 from pabal.messages import EvalMessage
 from pabal.monitor.state import SUPERSEDED, jsonable
 from pabal.monitor.view import duration, si
+from pabal.rundir import SESSION_ENDS, SESSION_STARTS, Event, RunDir
 
 COLUMNS = ["time", "env_steps", "updates", "name", "value"]
-RUN_FILES = ("metrics.csv", "train.log", "config.yaml")
+RUN_FILES = ("metrics.csv", "events.jsonl", "config.yaml")
 RECENT_EPISODES = 20
 LOSS_KEYS = ("learner/critic_loss", "learner/policy_loss")
-LOG_TIME = "%Y-%m-%d %H:%M:%S"
-STARTS = re.compile(r"^(start at updates=|node \S+: started)")
-ENDS = re.compile(r"^(stop at updates=|node \S+: stopped)")
-RESTARTED = re.compile(r"^(\S+) restarted \((\d+)\)")
-EXITED = re.compile(r"^(\S+) exited with (-?\d+)")
-AT_UPDATES = re.compile(r"(?:stop|budget reached) at updates=(\d+)(?: env_steps=(\d+))?")
 
 
 class SummaryError(Exception):
@@ -48,12 +41,6 @@ class Row:
     updates: int
     name: str
     value: float
-
-
-@dataclass(frozen=True)
-class LogLine:
-    when: datetime
-    text: str
 
 
 @dataclass(frozen=True)
@@ -140,20 +127,6 @@ def _parse_row(raw: list[str]) -> Row | None:
         return None
 
 
-def read_log(run_dir: Path) -> list[LogLine]:
-    path = run_dir / "train.log"
-    if not path.exists():
-        return []
-    lines = []
-    for raw in path.read_text(errors="replace").splitlines():
-        stamp, text = raw[:19], raw[20:]
-        try:
-            lines.append(LogLine(datetime.strptime(stamp, LOG_TIME), text))
-        except ValueError:
-            continue
-    return lines
-
-
 def read_config(run_dir: Path) -> TrainConfig | None:
     path = run_dir / "config.yaml"
     return load_config(path) if path.exists() else None
@@ -190,38 +163,38 @@ def eval_history(run_dir: Path) -> list[EvalMessage]:
 
 
 # ------------------------------------------------------------------------ summarizing
-def split_sessions(lines: Sequence[LogLine]) -> list[list[LogLine]]:
-    """train.log cut where a launch (or resume) starts."""
-    sessions: list[list[LogLine]] = []
-    for line in lines:
-        if STARTS.match(line.text) or not sessions:
+def split_sessions(events: Sequence[Event]) -> list[list[Event]]:
+    """events.jsonl cut where a launch (or resume) starts."""
+    sessions: list[list[Event]] = []
+    for event in events:
+        if event.kind in SESSION_STARTS or not sessions:
             sessions.append([])
-        sessions[-1].append(line)
+        sessions[-1].append(event)
     return sessions
 
 
-def session_status(session: Sequence[LogLine]) -> str:
-    texts = [line.text for line in session]
-    if any(t.startswith("cannot run:") for t in texts):
+def session_status(session: Sequence[Event]) -> str:
+    kinds = {e.kind for e in session}
+    if "cannot_run" in kinds:
         return "failed"
-    if not any(ENDS.match(t) for t in texts):
+    if not kinds & SESSION_ENDS:
         return "unfinished (still running, or killed before it could stop)"
-    if any(t.startswith("interrupted") for t in texts):
+    if "interrupted" in kinds:
         return "interrupted"
-    if any(t.startswith("budget reached") for t in texts) or texts[0].startswith("start at"):
+    if "budget_reached" in kinds or session[0].kind == "start":
         return "finished"
     return "stopped before the budget"
 
 
-def restart_counts(lines: Sequence[LogLine]) -> tuple[dict[str, int], dict[str, int]]:
+def restart_counts(events: Sequence[Event]) -> tuple[dict[str, int], dict[str, int]]:
     """Per process: restarts (the supervisor's count, summed over sessions) and exits."""
     restarts: Counter[str] = Counter()
     exits: Counter[str] = Counter()
-    for line in lines:
-        if m := RESTARTED.match(line.text):
-            restarts[m.group(1)] += 1
-        elif m := EXITED.match(line.text):
-            exits[m.group(1)] += 1
+    for event in events:
+        if event.kind == "restarted":
+            restarts[event.fields["process"]] += 1
+        elif event.kind == "exited":
+            exits[event.fields["process"]] += 1
     return dict(restarts), dict(exits)
 
 
@@ -266,13 +239,13 @@ def summarize(run_dir: Path) -> RunSummary:
     """The summary of `run_dir` (no plots; see `write_plots`)."""
     cfg = read_config(run_dir)
     rows = read_rows(run_dir)
-    lines = read_log(run_dir)
-    sessions = split_sessions(lines)
+    events = RunDir.read_events(run_dir)
+    sessions = split_sessions(events)
     evals = eval_points(rows)
     returns = [r.value for r in rows if r.name == "actor/episode_return"]
-    restarts, exits = restart_counts(lines)
-    updates, env_steps = _progress(rows, lines, latest_checkpoint(run_dir))
-    wall = sum((s[-1].when - s[0].when).total_seconds() for s in sessions) if sessions else None
+    restarts, exits = restart_counts(events)
+    updates, env_steps = _progress(rows, events, latest_checkpoint(run_dir))
+    wall = sum(s[-1].time - s[0].time for s in sessions) if sessions else None
     if wall is None and rows:
         wall = rows[-1].time
     final_rates = final_outcome_rates(rows, evals[-1] if evals else None)
@@ -282,7 +255,7 @@ def summarize(run_dir: Path) -> RunSummary:
         mode=None if cfg is None else cfg.mode,
         env=None if cfg is None else cfg.env.id,
         topology={} if cfg is None else cfg.topology.model_dump(),
-        status=session_status(sessions[-1]) if sessions else "no train.log",
+        status=session_status(sessions[-1]) if sessions else "no events.jsonl",
         budget_updates=None if cfg is None else cfg.budget.updates,
         budget_env_steps=None if cfg is None else cfg.budget.env_steps,
         updates=updates,
@@ -322,14 +295,14 @@ def success_milestones(rows: Sequence[Row]) -> dict[str, dict[str, float]]:
     return out
 
 
-def _progress(rows: Sequence[Row], lines: Sequence[LogLine], ckpt: int | None) -> tuple[int, int]:
-    """Updates and env steps reached: the most any source (metrics, log, checkpoint) shows."""
+def _progress(rows: Sequence[Row], events: Sequence[Event], ckpt: int | None) -> tuple[int, int]:
+    """Updates and env steps reached: the most any source (metrics, events, checkpoint) shows."""
     updates = max([r.updates for r in rows] + [ckpt or 0])
     steps = max([r.env_steps for r in rows] + [0])
-    for line in lines:
-        if m := AT_UPDATES.search(line.text):
-            updates = max(updates, int(m.group(1)))
-            steps = max(steps, int(m.group(2) or 0))
+    for event in events:
+        if event.kind in ("stop", "budget_reached"):
+            updates = max(updates, int(event.fields["updates"]))
+            steps = max(steps, int(event.fields.get("env_steps", 0)))
     return updates, steps
 
 

@@ -107,7 +107,13 @@ class Recorder:
         for ev in results:
             self.last_eval = ev.score
             self.run_dir.write_metrics(self.env_steps, ev.version, eval_metrics(ev))
-            self.run_dir.log(f"eval at updates={ev.version}: {ev.score:.2f}")
+            self.run_dir.event(
+                "eval",
+                updates=ev.version,
+                best_of=self.cfg.eval.best_of,
+                episodes=len(ev.returns),
+                score=ev.score,
+            )
 
     def _count_actor(self, index: int, steps: float) -> None:
         """Sum env steps across actor restarts (a restarted actor counts from zero again)."""
@@ -177,14 +183,14 @@ class Launcher:
             self.supervisor.stop_all(self.cfg.cluster.shutdown_timeout_s)
             where = ", ".join(self.cfg.cluster.endpoints)
             message = f"cannot reach the Zenoh router at {where}; is {self.cfg.cluster.leader} up?"
-            self.run_dir.log(message)
+            self.run_dir.event("cannot_run", reason=message)
             print(f"pabal-launch: error: {message}")
             return EXIT_FAILED
         control = transport.subscribe(Channel.CONTROL)
         recorder = Recorder(self.cfg, self.run_dir, transport) if self.leader else None
         progress = TrainingProgress(self.cfg, enabled=self.cfg.run.progress and self.leader)
         code = EXIT_OK
-        self.run_dir.log(f"node {self.node}: started {len(self.supervisor.children)} processes")
+        self.run_dir.event("node_started", node=self.node, processes=len(self.supervisor.children))
         try:
             with progress:
                 code = self._loop(transport, control, recorder, progress)
@@ -198,16 +204,16 @@ class Launcher:
             if recorder is not None:
                 recorder.poll()
             transport.close()
-            self.run_dir.log(f"node {self.node}: stopped")
+            self.run_dir.event("node_stopped", node=self.node)
         return code
 
     def _loop(self, transport, control, recorder: Recorder | None, progress) -> int:
         while not self._stop:
             try:
                 for event in self.supervisor.poll():
-                    self.run_dir.log(event)
+                    self.run_dir.event(event.kind, **event.fields)
             except CannotRun as exc:
-                self.run_dir.log(f"cannot run: {exc}")
+                self.run_dir.event("cannot_run", reason=str(exc))
                 print(f"pabal-launch: error: {exc}")
                 return EXIT_FAILED
             commands: list[Control] = control.drain()
@@ -222,7 +228,7 @@ class Launcher:
                     recorder.last_eval,
                 )
                 if recorder.budget_reached():
-                    self.run_dir.log(f"budget reached at updates={recorder.updates}")
+                    self.run_dir.event("budget_reached", updates=recorder.updates)
                     return EXIT_OK
             time.sleep(POLL_S)
         return EXIT_INTERRUPTED if self.interrupted else EXIT_OK

@@ -15,6 +15,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pabal.rundir import Event
+
 MAX_BACKOFF_S = 30.0
 # A process that ran this long before dying counts as having been healthy: its backoff and its
 # run of consecutive failures start again from zero.
@@ -84,9 +86,9 @@ class Supervisor:
             child.recoveries.append(child.started_at - child.died_at)
             child.died_at = None
 
-    def poll(self) -> list[str]:
+    def poll(self) -> list[Event]:
         """Restart what died (after its backoff); returns what happened, for the log."""
-        events = []
+        events: list[Event] = []
         now = time.monotonic()
         for child in self.children:
             if child.proc is None or self.stopping:
@@ -104,13 +106,17 @@ class Supervisor:
                     )
                 delay = min(self.backoff_s * 2**child.streak, MAX_BACKOFF_S)
                 child.restart_at = now + delay
-                events.append(f"{child.name} exited with {code}; restart in {delay:.1f}s")
+                events.append(
+                    Event("exited", {"process": child.name, "code": code, "restart_in_s": delay})
+                )
             elif now >= child.restart_at:
                 child.restarts += 1
                 child.streak += 1
                 child.restart_at = None
                 self._start(child)
-                events.append(f"{child.name} restarted ({child.restarts})")
+                events.append(
+                    Event("restarted", {"process": child.name, "restarts": child.restarts})
+                )
         return events
 
     def alive(self) -> dict[str, bool]:

@@ -42,9 +42,9 @@ def make_run(root: Path, safe: bool, seed: int) -> Path:
             out.writerow(
                 [10.0 * (i + 1), 150 * (i + 1), 100 * (i + 1), "eval/success_rate", success]
             )
-    (run / "train.log").write_text(
-        "2026-12-12 10:00:00 node local: started 5 processes\n"
-        "2026-12-12 10:00:30 node local: stopped\n"
+    (run / "events.jsonl").write_text(
+        '{"time": 0, "event": "node_started", "node": "local", "processes": 5}\n'
+        '{"time": 30, "event": "node_stopped", "node": "local"}\n'
     )
     return run
 

@@ -65,16 +65,15 @@ def test_summary_of_a_single_process_run_matches_its_metrics(tiny, capsys):
     assert f"updates {ckpt:,}" in text and "env steps 300 (100%)" in text
 
 
-def write_run(root: Path, rows: list[tuple], log: list[str]) -> Path:
+def write_run(root: Path, rows: list[tuple], events: list[tuple[str, dict]]) -> Path:
     root.mkdir(parents=True)
     with open(root / "metrics.csv", "w", newline="") as f:
         out = csv.writer(f)
         out.writerow(["time", "env_steps", "updates", "name", "value"])
         out.writerows(rows)
         f.write("12.5,40")  # the partial line a killed run leaves
-    (root / "train.log").write_text(
-        "".join(f"2026-12-12 10:00:{i:02d} {t}\n" for i, t in enumerate(log))
-    )
+    lines = [json.dumps({"time": 1000.0 + i, "event": k, **f}) for i, (k, f) in enumerate(events)]
+    (root / "events.jsonl").write_text("\n".join(lines) + '\n{"time": 2000, "ev')  # killed
     return root
 
 
@@ -91,16 +90,17 @@ def test_cluster_log_restarts_outcomes_and_resumed_clock(tmp_path):
         (2.0, 600, 60, "eval/score", -20.0),
         (2.0, 600, 60, "eval/success_rate", 0.6),
     ]
+    node = {"node": "local", "processes": 6}
     log = [
-        "node local: started 6 processes",
-        "actor:0 exited with -9; restart in 1.0s",
-        "actor:0 restarted (1)",
-        "node local: stopped",
-        "node local: started 6 processes",
-        "evaluator:0 exited with 1; restart in 1.0s",
-        "evaluator:0 restarted (1)",
-        "budget reached at updates=60",
-        "node local: stopped",
+        ("node_started", node),
+        ("exited", {"process": "actor:0", "code": -9, "restart_in_s": 1.0}),
+        ("restarted", {"process": "actor:0", "restarts": 1}),
+        ("node_stopped", {"node": "local"}),
+        ("node_started", node),
+        ("exited", {"process": "evaluator:0", "code": 1, "restart_in_s": 1.0}),
+        ("restarted", {"process": "evaluator:0", "restarts": 1}),
+        ("budget_reached", {"updates": 60}),
+        ("node_stopped", {"node": "local"}),
     ]
     root = write_run(tmp_path / "c", rows, log)
     s = summarize(root)
@@ -119,13 +119,16 @@ def test_cluster_log_restarts_outcomes_and_resumed_clock(tmp_path):
 
 
 def test_unfinished_and_interrupted_runs(tmp_path):
-    running = write_run(tmp_path / "a", [], ["node local: started 6 processes"])
+    running = write_run(tmp_path / "a", [], [("node_started", {"node": "a", "processes": 6})])
     assert summarize(running).status.startswith("unfinished")
     stopped = write_run(
         tmp_path / "b",
         [],
-        ["start at updates=0 env_steps=0", "interrupted: writing a final checkpoint",
-         "stop at updates=7 env_steps=80"],
+        [
+            ("start", {"updates": 0, "env_steps": 0}),
+            ("interrupted", {}),
+            ("stop", {"updates": 7, "env_steps": 80}),
+        ],
     )  # fmt: skip
     s = summarize(stopped)
     assert s.status == "interrupted" and s.updates == 7 and s.env_steps == 80
