@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
 import statistics
 import subprocess
 import sys
@@ -32,6 +31,7 @@ from pabal.config import validate_config
 from pabal.messages import GradientMessage, TransitionChunk, WeightsMessage
 from pabal.rundir import RunDir
 from pabal.single import SingleProcessTrainer
+from pabal.testing.ports import free_port
 from pabal.transport import keys
 from pabal.transport.base import Channel
 from pabal.transport.zenoh_transport import ZenohTransport, session_config
@@ -58,12 +58,6 @@ def base_config(root: Path, actors: int, buffers: int, learners: int, port: int)
         "budget": {"updates": 10**7},
         "cluster": {"listen": [f"tcp/127.0.0.1:{port}"]},
     }
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def sample_counters(

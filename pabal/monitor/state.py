@@ -82,7 +82,10 @@ class Limits:
     @classmethod
     def from_config(cls, cfg: TrainConfig) -> Limits:
         per_buffer = max(cfg.buffer.min_fill // cfg.topology.buffers, 1)
-        return cls(cfg.owner.max_staleness, per_buffer, cfg.buffer.samples_per_insert)
+        # sync learners are a version behind between rounds by design; a missing share shows
+        # as the owner's partial_rounds instead
+        stale = cfg.owner.max_staleness if cfg.owner.combine == "async" else None
+        return cls(stale, per_buffer, cfg.buffer.samples_per_insert)
 
 
 NO_LIMITS = Limits()

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from runtime.conftest import free_port
 from runtime.test_cluster import cluster_file, launch
 
 from pabal.cli.monitor import EXIT_NO_CLUSTER, EXIT_OK, EXIT_UNHEALTHY
 from pabal.messages import Heartbeat
+from pabal.testing.ports import free_port
 from pabal.transport import keys
 from pabal.transport.base import Channel
 from pabal.transport.zenoh_transport import ZenohTransport, session_config

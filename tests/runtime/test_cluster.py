@@ -15,11 +15,10 @@ import yaml
 
 from pabal.checkpoint import load_latest
 from pabal.messages import Heartbeat
+from pabal.testing.ports import free_port
 from pabal.transport import keys
 from pabal.transport.base import Channel
 from pabal.transport.zenoh_transport import ZenohTransport, session_config
-
-from .conftest import free_port
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 

@@ -14,7 +14,7 @@ from .test_cluster import cluster_file, heartbeats, launch
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 
-# The goal is 5 s (bench/soak_faults.py measures it); the test allows for a loaded CI machine.
+# The goal is 5 s (pabal/testing/soak.py measures it); the test allows for a loaded CI machine.
 RECOVERY_LIMIT_S = 10.0
 
 

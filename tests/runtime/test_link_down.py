@@ -1,6 +1,6 @@
 """A veth link between network namespaces goes down for 10 s and comes back.
 
-bench/netns_demo.py's three namespaces: the leader (router, owner, evaluator, buffer, learner)
+pabal.testing.netns's three namespaces: the leader (router, owner, evaluator, buffer, learner)
 in A, actor 0 in B, actor 1 in C. Once training runs, B's link is taken down on A's side for
 10 s, then up again. Nothing may restart; C's actor keeps the buffer fed meanwhile; B's actor
 comes back to fresh weights and its transitions reach the buffer again; what it could not
@@ -24,7 +24,7 @@ from typing import Any
 import pytest
 import yaml
 
-from .test_netns import DEMO, _demo
+from pabal.testing import netns as demo
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 
@@ -103,7 +103,6 @@ def lost(snap: dict[str, Any], proc: str) -> dict[str, float]:
 
 @pytest.mark.timeout(180)
 def test_link_down_10s_and_back(tmp_path: Path) -> None:
-    demo = _demo()
     ns = demo.Namespaces(uuid.uuid4().hex[:8])
     out = tmp_path / "linkdown"
     out.mkdir()
@@ -120,7 +119,7 @@ def test_link_down_10s_and_back(tmp_path: Path) -> None:
     try:
         launchers[demo.LEADER] = demo._start_node(ns, 0, config, out)
         endpoint = f"tcp/{ns.address(0)}:{demo.PORT}"
-        probe_argv = [sys.executable, str(DEMO), "probe", "--endpoint", endpoint]
+        probe_argv = [sys.executable, "-m", "pabal.testing.netns", "probe", "--endpoint", endpoint]
         probe = Probe(ns.exec_argv(0, [*probe_argv, "--seconds", "170"]))
         probe.wait_for("the buffer", lambda s: s["beats"]["buffer:0"]["state"] == "running", 60)
         for i, node in enumerate(demo.ACTOR_NODES, start=1):

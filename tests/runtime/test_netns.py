@@ -1,39 +1,27 @@
 """One cluster across three network namespaces, connected only through Zenoh TCP on veth links.
 
-The setup, the run and the probe are bench/netns_demo.py's; this test runs it as root and
+The setup, the run and the probe are pabal.testing.netns's; this test runs it as root and
 checks what it saw. Skipped where namespaces cannot be made (not root, no iproute2, no kernel
 support). About 20 s on an idle 2-core machine; the generous timeouts are for a loaded one.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
-import sys
 import uuid
 from pathlib import Path
-from types import ModuleType
 
 import pytest
 
+from pabal.testing import netns as demo
+
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 
-DEMO = Path(__file__).resolve().parents[2] / "bench" / "netns_demo.py"
 UPDATES = 300
-
-
-def _demo() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("netns_demo", DEMO)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve annotations through sys.modules
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.mark.timeout(180)
 def test_cluster_across_three_namespaces(tmp_path: Path) -> None:
-    demo = _demo()
     tag = uuid.uuid4().hex[:8]
     try:
         report = demo.run_demo(tmp_path / "netns", updates=UPDATES, timeout_s=120.0, tag=tag)

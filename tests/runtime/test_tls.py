@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from .conftest import free_port
+from pabal.testing.ports import free_port
+
 from .test_cluster import cluster_file, launch
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]

@@ -1,4 +1,4 @@
-"""Mutual TLS between network namespaces: bench/netns_demo.py's cluster over tls/ endpoints,
+"""Mutual TLS between network namespaces: pabal.testing.netns's cluster over tls/ endpoints,
 and a stranger in a fourth namespace that tries to join without the cluster's certificate.
 
 Skipped where namespaces cannot be made (not root, no iproute2, no kernel support) or openssl
@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from .test_netns import _demo
+from pabal.testing import netns as demo
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 
@@ -23,7 +23,6 @@ UPDATES = 300
 
 @pytest.mark.timeout(240)
 def test_cluster_trains_over_tls_across_namespaces_and_strangers_stay_out(tmp_path: Path) -> None:
-    demo = _demo()
     tag = uuid.uuid4().hex[:8]
     out = tmp_path / "netns"
     try:

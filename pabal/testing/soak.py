@@ -9,7 +9,7 @@ time until a process with a new pid heartbeats for that role ("back") and until 
 last checkpoint, and that a restarted owner reports `resumed_from` equal to the checkpoint it
 left. The run then goes on to its update budget; a table of figures is printed at the end.
 
-    .venv/bin/python bench/soak_faults.py [--kills 10] [--seed 0] [--updates 15000]
+    .venv/bin/python -m pabal.testing.soak [--kills 10] [--seed 0] [--updates 15000]
 
 Exits 0 when every kill recovered within --limit seconds, the counter never went back, every
 owner resumed from its checkpoint and the run reached its budget; 1 otherwise.
@@ -21,7 +21,6 @@ import argparse
 import os
 import random
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -35,6 +34,7 @@ import yaml
 
 from pabal.checkpoint import CheckpointError, load_latest
 from pabal.messages import Heartbeat
+from pabal.testing.ports import free_port
 from pabal.transport import keys
 from pabal.transport.base import Channel
 from pabal.transport.zenoh_transport import ZenohTransport, session_config
@@ -42,12 +42,6 @@ from pabal.transport.zenoh_transport import ZenohTransport, session_config
 RUN = "soak"
 ROLES = {"actor": 2, "buffer": 1, "learner": 2, "owner": 1, "evaluator": 1}
 PROCS = [(role, i) for role, n in ROLES.items() for i in range(n)]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def cluster_config(root: Path, endpoint: str, updates: int, checkpoint_every: int) -> dict:

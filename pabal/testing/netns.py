@@ -16,7 +16,7 @@ Needs root and iproute2 (and openssl for --tls). Prints what the run showed; exi
 weights advanced, transitions from both actor namespaces reached the buffer and no stranger got
 in, 1 when not, 77 when it cannot run.
 
-    sudo .venv/bin/python bench/netns_demo.py [--updates 300] [--tls] [--out runs/netns-demo]
+    sudo .venv/bin/python -m pabal.testing.netns [--updates 300] [--tls] [--out runs/netns-demo]
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ JOIN_ATTEMPTS = ("a certificate from another CA", "no certificate", "no TLS", "o
 MEMBER = JOIN_ATTEMPTS[-1]
 UNBOUNDED_UPDATES = 10**9
 EXIT_INTERRUPTED = 130  # pabal-launch after SIGINT, with a final checkpoint
-MAKE_CERTS = Path(__file__).resolve().parents[1] / "deploy" / "make-certs.sh"
+MAKE_CERTS = Path(__file__).resolve().parents[2] / "deploy" / "make-certs.sh"
 
 
 class NetnsUnavailable(Exception):
@@ -323,7 +323,7 @@ def _start_node(ns: Namespaces, i: int, config: Path, out: Path) -> subprocess.P
 
 def _start_stranger(ns: Namespaces, certs: Path, rogue: Path) -> subprocess.Popen:
     """The stranger, in the last namespace, which no node of the cluster uses."""
-    argv = [sys.executable, str(Path(__file__).resolve()), "stranger"]
+    argv = [sys.executable, "-m", "pabal.testing.netns", "stranger"]
     argv += ["--address", f"{ns.address(0)}:{PORT}", "--certs", str(certs), "--rogue", str(rogue)]
     return subprocess.Popen(
         ns.exec_argv(len(ns.names) - 1, argv), stdout=subprocess.PIPE, text=True
@@ -356,7 +356,7 @@ def run_demo(
         cfg = cluster_config(updates if not tls else UNBOUNDED_UPDATES, certs)
         config.write_text(yaml.safe_dump(cfg, sort_keys=False))
         launchers[LEADER] = _start_node(ns, 0, config, out)
-        probe_argv = [sys.executable, str(Path(__file__).resolve()), "probe"]
+        probe_argv = [sys.executable, "-m", "pabal.testing.netns", "probe"]
         probe_argv += ["--endpoint", cfg["cluster"]["connect"][0], "--seconds", str(timeout_s)]
         probe_argv += ["--certs", str(certs)] if certs else []
         probe = subprocess.Popen(
