@@ -10,7 +10,8 @@ another; a finished run is reused when the command is repeated with the same --o
 evaluation curves side by side (mean over seeds, sd in brackets), then per mode the final score,
 its difference from and ratio to single mode's (scores are returns: with negative ones
 a ratio below 1 is better), updates per second (wall clock of the whole run, start-up
-included) and its ratio to single mode's, and the fraction of gradients the owner dropped as
+included) and from the first evaluation on (start-up and warm-up left out), each with its
+ratio to single mode's, and the fraction of gradients the owner dropped as
 stale. Ratios are within this invocation only.
 """
 
@@ -68,6 +69,16 @@ def stale_fraction(run_dir: Path) -> float:
     return dropped / max(dropped + updates, 1.0)
 
 
+def steady_rate(run_dir: Path) -> float:
+    """Updates per second from the first evaluation on: start-up and warm-up left out."""
+    rows = read_rows(run_dir)
+    evals = [r for r in rows if r.name == "eval/score"]
+    if not evals:
+        return 0.0
+    first, last = evals[0], max(rows, key=lambda r: (r.updates, r.time))
+    return (last.updates - first.updates) / max(last.time - first.time, 1e-9)
+
+
 def fmt(values: list[float]) -> str:
     if not values:
         return "-"
@@ -87,26 +98,27 @@ def report(runs: dict[str, list[Path]]) -> None:
         cells = [fmt([c[u] for c in curves[m] if u in c]) for m in runs]
         print(f"| {u} | " + " | ".join(cells) + " |")
     print()
-    print("| mode | final score | - single | / single | updates/s | / single | stale dropped |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| mode | final score | - single | / single | updates/s | / single "
+        "| after first eval | / single | stale dropped |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
     finals = {m: [c[max(c)] for c in curves[m] if c] for m in runs}
     speeds = {m: [summarize(r).updates_per_s or 0.0 for r in rs] for m, rs in runs.items()}
     base_final = statistics.fmean(finals["single"]) if finals.get("single") else None
     base_speed = statistics.fmean(speeds["single"]) if speeds.get("single") else None
+    steady = {m: [steady_rate(r) for r in rs] for m, rs in runs.items()}
+    base_steady = statistics.fmean(steady["single"]) if steady.get("single") else None
     for m, rs in runs.items():
         final, speed = statistics.fmean(finals[m]), statistics.fmean(speeds[m])
         ratio_final = f"{final / base_final:.2f}" if base_final else "-"
         diff_final = f"{final - base_final:+.0f}" if base_final is not None else "-"
         ratio_speed = f"{speed / base_speed:.2f}" if base_speed else "-"
         stale = statistics.fmean(stale_fraction(r) for r in rs)
-        cells = [
-            fmt(finals[m]),
-            diff_final,
-            ratio_final,
-            f"{speed:.1f}",
-            ratio_speed,
-            f"{stale:.1%}",
-        ]
+        later = statistics.fmean(steady[m])
+        ratio_later = f"{later / base_steady:.2f}" if base_steady else "-"
+        cells = [fmt(finals[m]), diff_final, ratio_final, f"{speed:.1f}", ratio_speed]
+        cells += [f"{later:.1f}", ratio_later, f"{stale:.1%}"]
         print(f"| {m} | " + " | ".join(cells) + " |")
 
 

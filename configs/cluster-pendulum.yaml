@@ -19,9 +19,6 @@ buffer:
   capacity: 100000
   min_fill: 1000
   warmup_steps: 1000
-owner:
-  publish_interval: 1
-  max_staleness: 16
 topology:
   actors: 2
   buffers: 1

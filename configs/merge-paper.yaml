@@ -3,6 +3,9 @@
 # (the defaults in pabal/config.py) and its budget of 1,000,000 updates, evaluated as the paper
 # does (best 3 of 5 deterministic episodes every 20,000 updates). Days of compute on one
 # machine of many cores; on several machines, add cluster.nodes (see deploy/).
+# The learners' gradients are averaged into one update per version (owner.combine sync, the
+# default); the paper's asynchronous updates are --set owner.combine=async (README, "Learning
+# parity", has why sync is the default).
 # The variant without r_safe:
 #   pabal-launch configs/merge-paper.yaml --set env.kwargs.safety_reward=false \
 #       --set run.name=merge-paper-nosafe
