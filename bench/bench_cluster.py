@@ -28,7 +28,7 @@ from rich.console import Console
 from rich.table import Table
 
 from pabal.config import validate_config
-from pabal.messages import GradientMessage, TransitionChunk, WeightsMessage
+from pabal.messages import Gradients, TransitionChunk, WeightsMessage
 from pabal.rundir import RunDir
 from pabal.single import SingleProcessTrainer
 from pabal.testing.ports import free_port
@@ -168,7 +168,7 @@ def wire() -> None:
 
     model = DSACModel(56, torch.tensor([-3.0, -0.7]), torch.tensor([3.0, 0.7]), AlgoConfig())
     w = {g: t.numpy() for g, t in model.weights().items()}
-    grad = GradientMessage(
+    grad = Gradients(
         0, 0, 0, 256, w["critic"], w["policy"], w["log_alpha"], w["mean_std"], {"a": 1.0}
     )
     obs = np.zeros((32, 56), np.float32)

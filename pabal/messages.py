@@ -6,14 +6,16 @@ with msgpack (arrays as raw bytes with dtype and shape) under `SCHEMA_VERSION`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Generic, NamedTuple, TypeVar
 
 import numpy as np
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 A = TypeVar("A")
+B = TypeVar("B")
 
 
 class Batch(NamedTuple, Generic[A]):
@@ -43,19 +45,39 @@ class TransitionChunk:
 
 
 @dataclass(frozen=True)
-class GradientMessage:
-    """Flat gradients from a learner, tagged with the weights (incarnation, version) used and
-    the number of transitions they average over (the owner weighs shares of a batch by it)."""
+class Gradients(Generic[A]):
+    """Flat gradients of one batch: torch tensors where computed and applied, numpy arrays on
+    the wire. Tagged with the learner, the weights (incarnation, version) used and the number
+    of transitions they average over (the owner weighs shares of a batch by it)."""
 
     learner: int
     incarnation: int
     version: int
     samples: int
-    critic: np.ndarray
-    policy: np.ndarray | None
-    log_alpha: np.ndarray | None
-    batch_mean_std: np.ndarray
+    critic: A
+    # Present every `delay` steps: the policy and temperature move together (Algorithm 1).
+    policy: A | None
+    log_alpha: A | None
+    batch_mean_std: A
     stats: dict[str, float] = field(default_factory=dict)
+
+    def map(self, convert: Callable[[A], B]) -> Gradients[B]:
+        """The same gradients with every array converted (e.g. to numpy for the wire)."""
+
+        def opt(x: A | None) -> B | None:
+            return None if x is None else convert(x)
+
+        return Gradients(
+            learner=self.learner,
+            incarnation=self.incarnation,
+            version=self.version,
+            samples=self.samples,
+            critic=convert(self.critic),
+            policy=opt(self.policy),
+            log_alpha=opt(self.log_alpha),
+            batch_mean_std=convert(self.batch_mean_std),
+            stats=self.stats,
+        )
 
 
 @dataclass(frozen=True)

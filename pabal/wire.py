@@ -1,6 +1,6 @@
 """The wire format: msgpack envelopes around typed messages. Never pickle.
 
-    {"v": SCHEMA_VERSION, "run": run_id, "from": sender, "seq": n, "type": "GradientMessage",
+    {"v": SCHEMA_VERSION, "run": run_id, "from": sender, "seq": n, "type": "Gradients",
      "body": {field: value, ...}}
 
 Arrays travel as {"dtype": "<f4", "shape": [..], "data": raw bytes}. `decode` checks the
@@ -130,7 +130,7 @@ def _check(hint: Any, value: Any, where: str) -> Any:
             return None
         (inner,) = [o for o in options if o is not type(None)]
         return _check(inner, value, where)
-    if hint is np.ndarray:
+    if hint is np.ndarray or isinstance(hint, typing.TypeVar):  # Gradients[A]: arrays on the wire
         return _array(value, where)
     if hint is bool:
         return _expect(value, bool, where)

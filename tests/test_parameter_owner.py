@@ -11,7 +11,7 @@ import torch
 
 from pabal.algo.dsac import DSACModel, DSACOptimizer
 from pabal.config import AlgoConfig
-from pabal.messages import GradientMessage, WeightsMessage
+from pabal.messages import Gradients, WeightsMessage
 from pabal.roles import parameter_owner
 from pabal.roles.parameter_owner import MAX_ABS_GRADIENT, ParameterOwnerRole
 from pabal.transport.base import Channel
@@ -36,9 +36,9 @@ def owner(max_staleness=2, publish_interval=1, combine="async", learners=3):
     return role, transport
 
 
-def gradient(role: ParameterOwnerRole, version=None, **changes) -> GradientMessage:
+def gradient(role: ParameterOwnerRole, version=None, **changes) -> Gradients:
     flat = role.model.flat
-    msg = GradientMessage(
+    msg = Gradients(
         learner=0,
         incarnation=role.model.incarnation,
         version=role.version if version is None else version,
@@ -111,7 +111,7 @@ def test_weights_are_broadcast_every_publish_interval():
     assert all(w.incarnation == 7 for w in got)
 
 
-def share(role: ParameterOwnerRole, learner: int, value: float, samples: int) -> GradientMessage:
+def share(role: ParameterOwnerRole, learner: int, value: float, samples: int) -> Gradients:
     n = role.model.flat["critic"].numel()
     return gradient(role, learner=learner, samples=samples, critic=np.full(n, value, np.float32))
 

@@ -17,7 +17,6 @@ the policy objective J_actor, the temperature objective J(alpha) and the target 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -25,7 +24,7 @@ from torch import nn
 from pabal.algo.flat import FlatParams
 from pabal.algo.networks import DistributionalCritic, TanhGaussianPolicy
 from pabal.config import AlgoConfig
-from pabal.messages import Batch
+from pabal.messages import Batch, Gradients
 
 # Sampled target returns use noise clipped to this many standard deviations.
 SAMPLE_CLIP = {"dsac": 2.0, "dsac-t": 3.0}
@@ -97,19 +96,6 @@ class DSACModel(nn.Module):
             self.incarnation = incarnation
 
 
-@dataclass(frozen=True)
-class Gradients:
-    """Flat gradients of one batch, and the weight version they were computed on."""
-
-    version: int
-    critic: torch.Tensor
-    # Present every `delay` steps: the policy and temperature move together (Algorithm 1).
-    policy: torch.Tensor | None
-    log_alpha: torch.Tensor | None
-    batch_mean_std: torch.Tensor
-    stats: dict[str, float]
-
-
 def compute_gradients(
     model: DSACModel,
     batch: Batch,
@@ -140,7 +126,10 @@ def compute_gradients(
         policy_grad = model.flat["policy"].grad.clone()
         alpha_grad = model.flat["log_alpha"].grad.clone()
     return Gradients(
+        learner=0,
+        incarnation=model.incarnation,
         version=model.version,
+        samples=len(batch.reward),
         critic=model.flat["critic"].grad.clone(),
         policy=policy_grad,
         log_alpha=alpha_grad,
@@ -169,7 +158,10 @@ def average_gradients(grads: list[Gradients], samples: list[int]) -> Gradients:
         for k in keys
     }
     return Gradients(
+        learner=grads[0].learner,
+        incarnation=grads[0].incarnation,
         version=grads[0].version,
+        samples=sum(samples),
         critic=mean([g.critic for g in grads]),
         policy=mean([g.policy for g in grads]) if with_policy else None,
         log_alpha=mean([g.log_alpha for g in grads]) if with_policy else None,

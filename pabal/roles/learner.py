@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 
@@ -10,7 +11,7 @@ import torch
 
 from pabal.algo.dsac import DSACModel, compute_gradients
 from pabal.algo.flat import wire_tensor
-from pabal.messages import Batch, BatchReply, BatchRequest, GradientMessage, WeightsMessage
+from pabal.messages import Batch, BatchReply, BatchRequest, Gradients, WeightsMessage
 from pabal.transport.base import Channel, Transport
 
 # How long a learner waits for newer weights before computing on the ones it has again.
@@ -127,18 +128,6 @@ class LearnerRole:
     def _to_torch(self, batch: Batch[np.ndarray]) -> Batch[torch.Tensor]:
         return Batch(*(torch.from_numpy(np.ascontiguousarray(x)).to(self.device) for x in batch))
 
-    def _message(self, grads) -> GradientMessage:
-        def host(t: torch.Tensor | None) -> np.ndarray | None:
-            return None if t is None else t.detach().cpu().numpy()
-
-        return GradientMessage(
-            learner=self.index,
-            incarnation=self.model.incarnation,
-            version=grads.version,
-            samples=self.batch_size,
-            critic=host(grads.critic),
-            policy=host(grads.policy),
-            log_alpha=host(grads.log_alpha),
-            batch_mean_std=host(grads.batch_mean_std),
-            stats=grads.stats,
-        )
+    def _message(self, grads: Gradients[torch.Tensor]) -> Gradients[np.ndarray]:
+        on_host = grads.map(lambda t: t.detach().cpu().numpy())
+        return dataclasses.replace(on_host, learner=self.index, samples=self.batch_size)

@@ -6,11 +6,10 @@ import time
 from typing import Any, Literal
 
 import numpy as np
-import torch
 
-from pabal.algo.dsac import DSACModel, DSACOptimizer, Gradients, average_gradients
+from pabal.algo.dsac import DSACModel, DSACOptimizer, average_gradients
 from pabal.algo.flat import wire_tensor
-from pabal.messages import GradientMessage, WeightsMessage
+from pabal.messages import Gradients, WeightsMessage
 from pabal.transport.base import Channel, Transport
 
 # Larger entries would overflow Adam's float32 second moment (g^2 > 3.4e38) and kill those
@@ -52,7 +51,7 @@ class ParameterOwnerRole:
         self.rejected = 0
         self.partial_rounds = 0
         self.last_stats: dict[str, float] = {}
-        self._round: dict[int, GradientMessage] = {}  # sync: this version's shares by learner
+        self._round: dict[int, Gradients[np.ndarray]] = {}  # sync: this version's shares by learner
         self._round_opened = 0.0
         self._inbox = transport.subscribe(Channel.GRADIENTS)
 
@@ -62,7 +61,7 @@ class ParameterOwnerRole:
 
     def step(self) -> bool:
         """Take every gradient that has arrived, then close a sync round that waited too long."""
-        messages: list[GradientMessage] = self._inbox.drain()
+        messages: list[Gradients[np.ndarray]] = self._inbox.drain()
         for msg in messages:
             self.apply(msg)
         if self._round and time.monotonic() - self._round_opened > ROUND_TIMEOUT_S:
@@ -70,7 +69,7 @@ class ParameterOwnerRole:
             self._close_round()
         return bool(messages)
 
-    def apply(self, msg: GradientMessage) -> bool:
+    def apply(self, msg: Gradients[np.ndarray]) -> bool:
         """Accept a gradient (into an update or the current round); False if dropped."""
         if not self._fits(msg):
             self.rejected += 1
@@ -93,9 +92,9 @@ class ParameterOwnerRole:
         shares, self._round = list(self._round.values()), {}
         self._update(shares)
 
-    def _update(self, messages: list[GradientMessage]) -> None:
+    def _update(self, messages: list[Gradients[np.ndarray]]) -> None:
         device = self.model.log_alpha.device
-        grads = [_to_gradients(m, device) for m in messages]
+        grads = [m.map(lambda a: wire_tensor(a).to(device)) for m in messages]
         combined = (
             grads[0] if len(grads) == 1 else average_gradients(grads, [m.samples for m in messages])
         )
@@ -104,7 +103,7 @@ class ParameterOwnerRole:
         if self.version % self.publish_interval == 0:
             self.publish()
 
-    def _fits(self, msg: GradientMessage) -> bool:
+    def _fits(self, msg: Gradients[np.ndarray]) -> bool:
         """Sizes match the model, values are finite, and the version is not from the future."""
         flat = self.model.flat
         pairs = [(msg.critic, "critic"), (msg.batch_mean_std, "mean_std")]
@@ -148,17 +147,3 @@ class ParameterOwnerRole:
         self.model.load_weights(state["weights"], int(state["version"]))
         self.optimizer.load_state_dict(state["optimizer"])
         self.stale_dropped = int(state["stale_dropped"])
-
-
-def _to_gradients(msg: GradientMessage, device: torch.device) -> Gradients:
-    def dev(a: np.ndarray | None) -> torch.Tensor | None:
-        return None if a is None else wire_tensor(a).to(device)
-
-    return Gradients(
-        version=msg.version,
-        critic=dev(msg.critic),
-        policy=dev(msg.policy),
-        log_alpha=dev(msg.log_alpha),
-        batch_mean_std=dev(msg.batch_mean_std),
-        stats=msg.stats,
-    )

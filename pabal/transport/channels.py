@@ -43,7 +43,7 @@ CHANNELS: dict[Channel, ChannelSpec] = {
     Channel.BATCH: ChannelSpec(
         "learner -> buffer i", messages.BatchRequest, reply=messages.BatchReply, addressed=True
     ),
-    Channel.GRADIENTS: ChannelSpec("learners -> parameter owner", messages.GradientMessage),
+    Channel.GRADIENTS: ChannelSpec("learners -> parameter owner", messages.Gradients),
     Channel.WEIGHTS: ChannelSpec(
         "parameter owner -> learners (every group)",
         messages.WeightsMessage,

@@ -34,7 +34,7 @@ from pabal.messages import (
     Control,
     EpisodeMessage,
     EvalMessage,
-    GradientMessage,
+    Gradients,
     Heartbeat,
     TransitionChunk,
     WeightsMessage,
@@ -82,10 +82,10 @@ def chunk(n: int, obs_dim: int = 3, rewards: int | None = None) -> TransitionChu
     return TransitionChunk(0, obs, np.zeros((n, 1), np.float32), reward, obs, flags, flags)
 
 
-def gradient(critic: int, policy: int | None = None) -> GradientMessage:
+def gradient(critic: int, policy: int | None = None) -> Gradients:
     ones = np.ones(max(critic, policy or 0), np.float32)
     head = None if policy is None else ones[:policy]
-    return GradientMessage(0, 0, 0, 256, ones[:critic], head, None, ones[:1], {"loss": 1.0})
+    return Gradients(0, 0, 0, 256, ones[:critic], head, None, ones[:1], {"loss": 1.0})
 
 
 # A well-formed message per channel: what each kind of damage starts from.

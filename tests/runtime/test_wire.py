@@ -11,13 +11,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pabal.messages import (
+    SCHEMA_VERSION,
     Batch,
     BatchReply,
     BatchRequest,
     Control,
     EpisodeMessage,
     EvalMessage,
-    GradientMessage,
+    Gradients,
     Heartbeat,
     TransitionChunk,
     WeightsMessage,
@@ -41,10 +42,8 @@ def chunk(n: int = 3) -> TransitionChunk:
 
 EXAMPLES = [
     chunk(),
-    GradientMessage(
-        0, 0, 7, 64, np.ones(5, np.float32), None, None, np.zeros(1, np.float32), {"a": 1.0}
-    ),
-    GradientMessage(
+    Gradients(0, 0, 7, 64, np.ones(5, np.float32), None, None, np.zeros(1, np.float32), {"a": 1.0}),
+    Gradients(
         2,
         0,
         8,
@@ -107,7 +106,14 @@ BAD = {
     "wrong type": raw(chunk(), type="WeightsMessage"),
     "seq not int": raw(chunk(), seq="x"),
     "missing field": msgpack.packb(
-        {"v": 1, "run": RUN, "from": "x", "seq": 0, "type": "TransitionChunk", "body": {"actor": 1}}
+        {
+            "v": SCHEMA_VERSION,
+            "run": RUN,
+            "from": "x",
+            "seq": 0,
+            "type": "TransitionChunk",
+            "body": {"actor": 1},
+        }
     ),
     "extra field": raw(BatchRequest(3), **{"body.evil": 1}),
     "int as bool": raw(BatchRequest(3), **{"body.batch_size": True}),
@@ -183,6 +189,8 @@ def test_mutated_messages_never_crash(data):
     st.sampled_from(sorted(WIRE_TYPES)),
 )
 def test_arbitrary_msgpack_bodies_never_crash(body, name):
-    data = msgpack.packb({"v": 1, "run": RUN, "from": "x", "seq": 0, "type": name, "body": body})
+    data = msgpack.packb(
+        {"v": SCHEMA_VERSION, "run": RUN, "from": "x", "seq": 0, "type": name, "body": body}
+    )
     with contextlib.suppress(WireError):
         decode(data, WIRE_TYPES[name], RUN)
