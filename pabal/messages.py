@@ -131,6 +131,15 @@ class BatchReply:
 
 
 @dataclass(frozen=True)
+class FlowMessage:
+    """A buffer's replay-ratio state: whether it takes inserts now. Actors pause while no
+    buffer does, and start acting only once a buffer has said it listens."""
+
+    buffer: int
+    accepting: bool
+
+
+@dataclass(frozen=True)
 class Heartbeat:
     """Once a second from every process: who it is and its counters (for pabal-monitor)."""
 

@@ -15,13 +15,13 @@ import torch
 from pabal import builder
 from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
 from pabal.config import TrainConfig
-from pabal.messages import Heartbeat
-from pabal.transport import keys
-from pabal.transport.base import Channel
-from pabal.transport.zenoh_transport import ZenohTransport
+from pabal.messages import FlowMessage
+from pabal.transport.base import Channel, Transport
 
 # Weights are broadcast again after this long without an update.
 REPUBLISH_S = 0.5
+# A buffer repeats its flow state this often (actors that start late or missed one hear it).
+FLOW_INTERVAL_S = 0.5
 
 
 class Driver(Protocol):
@@ -35,22 +35,19 @@ class Driver(Protocol):
 class ActorDriver:
     """An env and a policy copy; pauses while every buffer says learners are behind."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: ZenohTransport, restarts: int):
+    def __init__(self, cfg: TrainConfig, index: int, transport: Transport, restarts: int):
         env = builder.make_env(cfg.env)
         self.role = builder.build_actor(cfg, index, env, transport, cfg.topology.buffers)
         if restarts:  # a restarted actor acts on the policy at once
             self.role.warmup_steps = 0
-        self._buffers = transport.subscribe_key(
-            f"{keys.prefix(transport.run)}/heartbeat/buffer/*", Channel.HEARTBEAT
-        )
+        self._flow = transport.subscribe(Channel.FLOW)
         self._accepting: dict[int, bool] = {}
         self.paused = 0
 
     def step(self) -> bool:
-        beats: list[Heartbeat] = self._buffers.drain()
-        for hb in beats:
-            if hb.state == "running":
-                self._accepting[hb.index] = hb.counters.get("accepting", 1.0) > 0
+        updates: list[FlowMessage] = self._flow.drain()
+        for flow in updates:
+            self._accepting[flow.buffer] = flow.accepting
         # Act only once a buffer is known to listen (Zenoh drops what nobody subscribes to),
         # and pause while every buffer says learners are behind the replay ratio.
         if not any(self._accepting.values()):
@@ -80,13 +77,29 @@ class ActorDriver:
 class BufferDriver:
     """A replay shard; the worker loop's `pump` answers the learners' batch requests."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: ZenohTransport, restarts: int):
+    def __init__(self, cfg: TrainConfig, index: int, transport: Transport, restarts: int):
         env = builder.make_env(cfg.env)
         self.role = builder.build_buffer(cfg, index, env, transport, cfg.topology.buffers)
         env.close()
+        self.index = index
+        self.transport = transport
+        self._said: tuple[bool, float] | None = None  # (accepting, when) last published
 
     def step(self) -> bool:
-        return self.role.step()
+        did = self.role.step()
+        self._publish_flow()
+        return did
+
+    def _publish_flow(self) -> None:
+        """Tell actors whether to act: at once on a change, and every FLOW_INTERVAL_S."""
+        accepting, now = self.role.accepts_inserts(), time.monotonic()
+        if (
+            self._said is None
+            or self._said[0] != accepting
+            or now - self._said[1] > FLOW_INTERVAL_S
+        ):
+            self.transport.publish(Channel.FLOW, FlowMessage(self.index, accepting))
+            self._said = (accepting, now)
 
     def counters(self) -> dict[str, float]:
         r = self.role
@@ -107,7 +120,7 @@ class BufferDriver:
 class LearnerDriver:
     """Its own copy of the model, loaded from the owner's broadcasts."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: ZenohTransport, restarts: int):
+    def __init__(self, cfg: TrainConfig, index: int, transport: Transport, restarts: int):
         env = builder.make_env(cfg.env)
         device = builder.resolve_device(cfg.run.device)
         model = builder.build_model(cfg, env, device)
@@ -136,7 +149,7 @@ class LearnerDriver:
 class OwnerDriver:
     """Applies gradients, broadcasts weights, and checkpoints (resuming from the last one)."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: ZenohTransport, restarts: int):
+    def __init__(self, cfg: TrainConfig, index: int, transport: Transport, restarts: int):
         self.cfg = cfg
         env = builder.make_env(cfg.env)
         device = builder.resolve_device(cfg.run.device)
@@ -213,7 +226,7 @@ class OwnerDriver:
 class EvaluatorDriver:
     """Evaluates the newest policy each time the owner's version crosses the interval."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: ZenohTransport, restarts: int):
+    def __init__(self, cfg: TrainConfig, index: int, transport: Transport, restarts: int):
         self.cfg = cfg
         self.env = builder.make_env(cfg.env, for_eval=True)
         self.role = builder.build_evaluator(cfg, self.env, transport)
@@ -249,6 +262,6 @@ DRIVERS: dict[str, type] = {
 }
 
 
-def make_driver(cfg: TrainConfig, role: str, index: int, transport: ZenohTransport, restarts: int):
+def make_driver(cfg: TrainConfig, role: str, index: int, transport: Transport, restarts: int):
     torch.set_num_threads(cfg.run.threads)
     return DRIVERS[role](cfg, index, transport, restarts)

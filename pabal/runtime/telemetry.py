@@ -12,8 +12,6 @@ from pabal.transport.base import Channel
 from pabal.transport.zenoh_transport import ZenohTransport
 
 HEARTBEAT_INTERVAL_S = 1.0
-# Counters that others act on (actors pause on a buffer's `accepting`): a change is sent at once.
-URGENT = ("accepting",)
 
 
 class Heartbeater:
@@ -28,14 +26,11 @@ class Heartbeater:
         self.host = socket.gethostname()
         self.key = keys.heartbeat(transport.run, role, index)
         self._next = 0.0
-        self._urgent: tuple[float | None, ...] = ()
 
     def maybe_beat(self, counters: dict[str, float], state: str = "running") -> None:
         now = time.monotonic()
-        urgent = tuple(counters.get(k) for k in URGENT)
-        if now >= self._next or urgent != self._urgent:
+        if now >= self._next:
             self._next = now + HEARTBEAT_INTERVAL_S
-            self._urgent = urgent
             self.beat(counters, state)
 
     def beat(self, counters: dict[str, float], state: str) -> None:

@@ -22,6 +22,7 @@ class Channel(StrEnum):
     POLICY = "policy"
     EPISODES = "episodes"
     EVAL = "eval"
+    FLOW = "flow"
     HEARTBEAT = "heartbeat"
     CONTROL = "control"
 
@@ -58,10 +59,10 @@ CHANNELS: dict[Channel, ChannelSpec] = {
     ),
     Channel.EPISODES: ChannelSpec("actors -> launcher, monitor", messages.EpisodeMessage),
     Channel.EVAL: ChannelSpec("evaluator -> launcher, monitor", messages.EvalMessage),
+    # Sent on every change and again every FLOW_INTERVAL_S, so a lost one is soon repeated.
+    Channel.FLOW: ChannelSpec("buffers -> actors", messages.FlowMessage, droppable=True),
     Channel.HEARTBEAT: ChannelSpec(
-        "every process -> launcher, monitor, actors (flow control)",
-        messages.Heartbeat,
-        droppable=True,
+        "every process -> launcher, monitor", messages.Heartbeat, droppable=True
     ),
     Channel.CONTROL: ChannelSpec("launcher -> every process", messages.Control),
 }

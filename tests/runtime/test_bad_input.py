@@ -34,6 +34,7 @@ from pabal.messages import (
     Control,
     EpisodeMessage,
     EvalMessage,
+    FlowMessage,
     Gradients,
     Heartbeat,
     TransitionChunk,
@@ -70,7 +71,8 @@ HEARD_BY: dict[str, tuple[Channel, list[Proc]]] = {
     keys.key(RUN, Channel.POLICY): (Channel.POLICY, [("actor", 0), ("evaluator", 0)]),
     keys.key(RUN, Channel.EPISODES): (Channel.EPISODES, [LAUNCHER]),
     keys.key(RUN, Channel.EVAL): (Channel.EVAL, [LAUNCHER]),
-    keys.heartbeat(RUN, "buffer", 0): (Channel.HEARTBEAT, [LAUNCHER, ("actor", 0)]),
+    keys.key(RUN, Channel.FLOW): (Channel.FLOW, [("actor", 0)]),
+    keys.heartbeat(RUN, "buffer", 0): (Channel.HEARTBEAT, [LAUNCHER]),
     keys.heartbeat(RUN, "owner", 0): (Channel.HEARTBEAT, [LAUNCHER]),
     keys.key(RUN, Channel.CONTROL): (Channel.CONTROL, [*WORKERS, LAUNCHER]),
 }
@@ -97,6 +99,7 @@ EXAMPLES: dict[Channel, Any] = {
     Channel.POLICY: WeightsMessage(0, 1, {"policy": np.ones(4, np.float32)}),
     Channel.EPISODES: EpisodeMessage(0, 1, 1.0, 1),
     Channel.EVAL: EvalMessage(1, 0, (1.0,), 1.0),
+    Channel.FLOW: FlowMessage(0, True),
     Channel.HEARTBEAT: Heartbeat("buffer", 0, "h", 1, "running", 1.0, 0, {"accepting": 1.0}),
     Channel.CONTROL: Control("noop"),
 }

@@ -18,6 +18,7 @@ from pabal.messages import (
     Control,
     EpisodeMessage,
     EvalMessage,
+    FlowMessage,
     Gradients,
     Heartbeat,
     TransitionChunk,
@@ -42,6 +43,7 @@ def chunk(n: int = 3) -> TransitionChunk:
 
 EXAMPLES = [
     chunk(),
+    FlowMessage(3, False),
     Gradients(0, 0, 7, 64, np.ones(5, np.float32), None, None, np.zeros(1, np.float32), {"a": 1.0}),
     Gradients(
         2,
