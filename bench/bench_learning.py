@@ -23,6 +23,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from pabal import metrics
 from pabal.monitor.summary import eval_points, read_rows, summarize
 
 # The launcher of this interpreter's environment (a venv need not be activated).
@@ -64,7 +65,7 @@ def train(config: Path, out: Path, mode: str, seed: int, args: argparse.Namespac
 
 def stale_fraction(run_dir: Path) -> float:
     rows = read_rows(run_dir)
-    dropped = max((r.value for r in rows if r.name == "owner/stale_dropped"), default=0.0)
+    dropped = max((r.value for r in rows if r.name == metrics.STALE_DROPPED), default=0.0)
     updates = max((r.updates for r in rows), default=0)
     return dropped / max(dropped + updates, 1.0)
 
@@ -72,7 +73,7 @@ def stale_fraction(run_dir: Path) -> float:
 def steady_rate(run_dir: Path) -> float:
     """Updates per second from the first evaluation on: start-up and warm-up left out."""
     rows = read_rows(run_dir)
-    evals = [r for r in rows if r.name == "eval/score"]
+    evals = [r for r in rows if r.name == metrics.EVAL_SCORE]
     if not evals:
         return 0.0
     first, last = evals[0], max(rows, key=lambda r: (r.updates, r.time))

@@ -15,6 +15,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from pabal import metrics
 from pabal.config import load_config
 from pabal.plots import plot_eval_curve, read_metrics
 from pabal.rundir import RunDir
@@ -43,10 +44,12 @@ def main() -> None:
     table = Table(title="Pendulum-v1 evaluation (mean action)")
     for col in ("env steps", "updates", "best 3 of 5", "mean of 5"):
         table.add_column(col, justify="right")
-    for score, mean in zip(series["eval/score"], series["eval/return_mean"], strict=True):
+    for score, mean in zip(
+        series[metrics.EVAL_SCORE], series[metrics.EVAL_RETURN_MEAN], strict=True
+    ):
         table.add_row(f"{score[0]:,}", f"{score[1]:,}", f"{score[2]:.1f}", f"{mean[2]:.1f}")
     Console().print(table)
-    first = next((s for s in series["eval/return_mean"] if s[2] >= GOAL), None)
+    first = next((s for s in series[metrics.EVAL_RETURN_MEAN] if s[2] >= GOAL), None)
     png = plot_eval_curve(args.out, args.out / "eval_curve.png", "DSAC on Pendulum-v1", GOAL)
     reached = f"at {first[0]:,} env steps" if first else "not reached"
     print(f"goal mean return >= {GOAL:g}: {reached}; {summary.env_steps:,} steps; plot {png}")

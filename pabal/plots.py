@@ -11,6 +11,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from pabal import metrics
+
 
 def read_metrics(run_dir: Path) -> dict[str, list[tuple[int, int, float]]]:
     """name -> [(env_steps, updates, value)] in file order."""
@@ -27,7 +29,10 @@ def plot_eval_curve(run_dir: Path, out: Path, title: str, goal: float | None = N
     """Evaluation score (best k of n) and mean return against env steps."""
     series = read_metrics(run_dir)
     fig, ax = plt.subplots(figsize=(7, 4))
-    for name, label in (("eval/score", "best 3 of 5"), ("eval/return_mean", "mean of 5")):
+    for name, label in (
+        (metrics.EVAL_SCORE, "best 3 of 5"),
+        (metrics.EVAL_RETURN_MEAN, "mean of 5"),
+    ):
         points = series.get(name, [])
         ax.plot([p[0] for p in points], [p[2] for p in points], marker="o", ms=3, label=label)
     if goal is not None:

@@ -14,7 +14,7 @@ from typing import Any
 
 import torch
 
-from pabal import builder
+from pabal import builder, metrics
 from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
 from pabal.config import TrainConfig
 from pabal.messages import EpisodeMessage, EvalMessage
@@ -142,15 +142,15 @@ class SingleProcessTrainer:
             self.run_dir.write_metrics(
                 ep.env_steps,
                 self.owner.version,
-                {"actor/episode_return": ep.episode_return, "actor/episode_length": ep.length},
+                {metrics.EPISODE_RETURN: ep.episode_return, metrics.EPISODE_LENGTH: ep.length},
             )
 
     def _log_learner(self) -> None:
         values = dict(self.owner.last_stats)
-        values["buffer/size"] = float(len(self.buffer.replay))
-        values["owner/stale_dropped"] = float(self.owner.stale_dropped)
+        values[metrics.BUFFER_SIZE] = float(len(self.buffer.replay))
+        values[metrics.STALE_DROPPED] = float(self.owner.stale_dropped)
         for g, opt in self.owner.optimizer.optimizers.items():
-            values[f"owner/lr_{g}"] = opt.param_groups[0]["lr"]
+            values[metrics.learning_rate(g)] = opt.param_groups[0]["lr"]
         self.run_dir.write_metrics(self.actor.env_steps, self.owner.version, values)
 
     def _evaluate(self) -> None:

@@ -21,6 +21,7 @@ import math
 import torch
 from torch import nn
 
+from pabal import metrics
 from pabal.algo.flat import FlatParams
 from pabal.algo.networks import DistributionalCritic, TanhGaussianPolicy
 from pabal.config import AlgoConfig
@@ -218,9 +219,9 @@ def _critic_loss(
         else:
             total = total + gaussian_td_loss(q, std, y_z, y_z, cfg.td_bound)
     stats = {
-        "learner/critic_loss": float(total.detach()),
-        "learner/q_mean": float(q.detach().mean()),
-        "learner/q_std": float(stds[0]),
+        metrics.CRITIC_LOSS: float(total.detach()),
+        metrics.Q_MEAN: float(q.detach().mean()),
+        metrics.Q_STD: float(stds[0]),
     }
     return total, stats, torch.stack(stds)
 
@@ -261,9 +262,9 @@ def _policy_losses(
     target_entropy = _target_entropy(model)
     alpha_loss = -(model.log_alpha * (log_prob.detach() + target_entropy)).mean()
     stats = {
-        "learner/policy_loss": float(policy_loss.detach()),
-        "learner/entropy": float(-log_prob.detach().mean()),
-        "learner/alpha": float(model.alpha),
+        metrics.POLICY_LOSS: float(policy_loss.detach()),
+        metrics.ENTROPY: float(-log_prob.detach().mean()),
+        metrics.ALPHA: float(model.alpha),
     }
     return policy_loss, alpha_loss, stats
 

@@ -19,11 +19,12 @@ from pathlib import Path
 
 from scipy import stats as scipy_stats
 
+from pabal import metrics
 from pabal.monitor.summary import SummaryError, read_config, read_rows, summarize
 
 METRICS = {  # metrics.csv name -> axis label; a metric no run wrote gets no panel
-    "eval/score": "mean return of the best 3 of 5 episodes",
-    "eval/success_rate": "success rate on the validation scenes",
+    metrics.EVAL_SCORE: "mean return of the best 3 of 5 episodes",
+    metrics.SUCCESS_RATE: "success rate on the validation scenes",
 }
 
 
@@ -63,7 +64,7 @@ def band(values: list[float]) -> tuple[float, float, float]:
     return mean, mean - half, mean + half
 
 
-def build_curve(label: str, run_dirs: list[Path], metric: str = "eval/score") -> Curve:
+def build_curve(label: str, run_dirs: list[Path], metric: str = metrics.EVAL_SCORE) -> Curve:
     per_run: list[dict[int, float]] = []
     for run in run_dirs:
         try:
@@ -100,7 +101,7 @@ def build_curves(run_dirs: list[Path]) -> list[Curve]:
         for metric in METRICS
         for label, runs in sorted(groups.items())
     ]
-    return [c for c in curves if c.updates or c.metric == "eval/score"]
+    return [c for c in curves if c.updates or c.metric == metrics.EVAL_SCORE]
 
 
 def plot_curves(curves: list[Curve], out: Path, note: str) -> Path:
@@ -109,9 +110,9 @@ def plot_curves(curves: list[Curve], out: Path, note: str) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    metrics = [m for m in METRICS if any(c.metric == m for c in curves)]
-    fig, axes = plt.subplots(1, len(metrics), figsize=(7.5 * len(metrics), 4.5), squeeze=False)
-    for ax, metric in zip(axes[0], metrics, strict=True):
+    drawn = [m for m in METRICS if any(c.metric == m for c in curves)]
+    fig, axes = plt.subplots(1, len(drawn), figsize=(7.5 * len(drawn), 4.5), squeeze=False)
+    for ax, metric in zip(axes[0], drawn, strict=True):
         for c in (c for c in curves if c.metric == metric):
             label = f"{c.label} ({len(c.runs)})"
             (line,) = ax.plot(c.updates, c.mean, marker="o", ms=3, label=label)

@@ -13,6 +13,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, NamedTuple
 
+from pabal import metrics
 from pabal.config import ROLES, TrainConfig, placement
 from pabal.messages import EpisodeMessage, EvalMessage, Heartbeat
 from pabal.roles.evaluator import outcome_rates
@@ -263,7 +264,7 @@ def version_lag(
 
 def outcome_metrics(outcomes: Iterable[str]) -> dict[str, float]:
     """`eval/<outcome>_rate` values for metrics.csv, in the names `pabal-monitor runs/` plots."""
-    return {f"eval/{o}_rate": r for o, r in outcome_rates(outcomes).items()}
+    return {metrics.outcome_rate(o): r for o, r in outcome_rates(outcomes).items()}
 
 
 def transport_losses(counters: Mapping[str, float]) -> tuple[int, int]:

@@ -18,6 +18,7 @@ from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
+from pabal import metrics
 from pabal.config import TrainConfig, load_config
 from pabal.messages import EvalMessage
 from pabal.monitor.state import SUPERSEDED, jsonable
@@ -27,7 +28,7 @@ from pabal.rundir import SESSION_ENDS, SESSION_STARTS, Event, RunDir
 COLUMNS = ["time", "env_steps", "updates", "name", "value"]
 RUN_FILES = ("metrics.csv", "events.jsonl", "config.yaml")
 RECENT_EPISODES = 20
-LOSS_KEYS = ("learner/critic_loss", "learner/policy_loss")
+LOSS_KEYS = (metrics.CRITIC_LOSS, metrics.POLICY_LOSS)
 
 
 class SummaryError(Exception):
@@ -142,11 +143,11 @@ def latest_checkpoint(run_dir: Path) -> int | None:
 
 def eval_points(rows: Sequence[Row]) -> list[EvalPoint]:
     """eval/score rows, each with the eval/return_mean written beside it."""
-    means = {(r.updates, r.env_steps): r.value for r in rows if r.name == "eval/return_mean"}
+    means = {(r.updates, r.env_steps): r.value for r in rows if r.name == metrics.EVAL_RETURN_MEAN}
     return [
         EvalPoint(r.updates, r.env_steps, r.value, means.get((r.updates, r.env_steps)))
         for r in rows
-        if r.name == "eval/score"
+        if r.name == metrics.EVAL_SCORE
     ]
 
 
@@ -223,7 +224,7 @@ def _is_loss(name: str) -> bool:
     kind, _, channel = name.partition("/")
     if kind == "gaps":
         return channel not in SUPERSEDED
-    return kind in ("dropped", "rejected", "send_failed") or name == "owner/stale_dropped"
+    return kind in ("dropped", "rejected", "send_failed") or name == metrics.STALE_DROPPED
 
 
 def _is_outcome_rate(name: str) -> bool:
@@ -242,7 +243,7 @@ def summarize(run_dir: Path) -> RunSummary:
     events = RunDir.read_events(run_dir)
     sessions = split_sessions(events)
     evals = eval_points(rows)
-    returns = [r.value for r in rows if r.name == "actor/episode_return"]
+    returns = [r.value for r in rows if r.name == metrics.EPISODE_RETURN]
     restarts, exits = restart_counts(events)
     updates, env_steps = _progress(rows, events, latest_checkpoint(run_dir))
     wall = sum(s[-1].time - s[0].time for s in sessions) if sessions else None
@@ -286,7 +287,7 @@ SUCCESS_MILESTONES = (0.9, 0.95)
 def success_milestones(rows: Sequence[Row]) -> dict[str, dict[str, float]]:
     """Time to quality: the first evaluation whose success rate reached each milestone (the
     `time` column: seconds since the run's first start)."""
-    evals = [r for r in rows if r.name == "eval/success_rate"]
+    evals = [r for r in rows if r.name == metrics.SUCCESS_RATE]
     out = {}
     for goal in SUCCESS_MILESTONES:
         first = next((r for r in evals if r.value >= goal), None)
@@ -446,7 +447,7 @@ def _running_mean(values: Sequence[float], n: int) -> list[float]:
 
 def _plot_eval(plt: Any, rows: Sequence[Row]) -> Any:
     evals = eval_points(rows)
-    episodes = _by_name(rows, "actor/episode_return")
+    episodes = _by_name(rows, metrics.EPISODE_RETURN)
     if not evals and not episodes:
         return None
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -562,7 +563,7 @@ PLOTS = (
     (
         "alpha",
         lambda plt, rows: _plot_panels(
-            plt, rows, ("learner/alpha", "learner/entropy"), "Temperature α and policy entropy"
+            plt, rows, (metrics.ALPHA, metrics.ENTROPY), "Temperature α and policy entropy"
         ),
     ),
     ("throughput", _plot_throughput),

@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from pabal import metrics
 from pabal.algo.networks import TanhGaussianPolicy
 from pabal.checkpoint import CheckpointError, load_best, save_best
 from pabal.messages import EvalMessage
@@ -33,10 +34,10 @@ def outcome_rates(outcomes: Iterable[str]) -> dict[str, float]:
 def eval_metrics(result: EvalMessage) -> dict[str, float]:
     """metrics.csv values of one evaluation: score, mean return and `eval/<outcome>_rate`."""
     values = {
-        "eval/score": result.score,
-        "eval/return_mean": sum(result.returns) / max(len(result.returns), 1),
+        metrics.EVAL_SCORE: result.score,
+        metrics.EVAL_RETURN_MEAN: sum(result.returns) / max(len(result.returns), 1),
     }
-    values.update({f"eval/{o}_rate": r for o, r in outcome_rates(result.outcomes).items()})
+    values.update({metrics.outcome_rate(o): r for o, r in outcome_rates(result.outcomes).items()})
     return values
 
 

@@ -12,7 +12,7 @@ from typing import Protocol
 
 import torch
 
-from pabal import builder
+from pabal import builder, metrics
 from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
 from pabal.config import TrainConfig
 from pabal.messages import FlowMessage
@@ -216,7 +216,7 @@ class OwnerDriver:
         }
         values.update(r.last_stats)
         for g, opt in r.optimizer.optimizers.items():
-            values[f"owner/lr_{g}"] = opt.param_groups[0]["lr"]
+            values[metrics.learning_rate(g)] = opt.param_groups[0]["lr"]
         return values
 
     def finish(self) -> None:

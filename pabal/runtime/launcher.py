@@ -14,6 +14,7 @@ from pathlib import Path
 
 import zenoh
 
+from pabal import metrics
 from pabal.config import ConfigError, TrainConfig, placement
 from pabal.messages import Control, EpisodeMessage, EvalMessage, Heartbeat
 from pabal.progress import TrainingProgress
@@ -101,7 +102,7 @@ class Recorder:
         episodes: list[EpisodeMessage] = self.episodes.drain()
         for ep in episodes:
             self.recent_returns = ([*self.recent_returns, ep.episode_return])[-20:]
-            values = {"actor/episode_return": ep.episode_return, "actor/episode_length": ep.length}
+            values = {metrics.EPISODE_RETURN: ep.episode_return, metrics.EPISODE_LENGTH: ep.length}
             self.run_dir.write_metrics(self.env_steps, self.updates, values)
         results: list[EvalMessage] = self.evals.drain()
         for ev in results:
@@ -127,7 +128,7 @@ class Recorder:
         if self.updates // interval > self._last_logged // interval:
             self._last_logged = self.updates
             values = {k: v for k, v in hb.counters.items() if "/" in k}
-            values["owner/stale_dropped"] = hb.counters.get("stale_dropped", 0.0)
+            values[metrics.STALE_DROPPED] = hb.counters.get("stale_dropped", 0.0)
             self.run_dir.write_metrics(self.env_steps, self.updates, values)
 
     def budget_reached(self) -> bool:

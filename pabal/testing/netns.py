@@ -38,6 +38,8 @@ from typing import Any
 
 import yaml
 
+from pabal.testing.configs import tiny_cluster
+
 SUBNET = "10.213.0"
 PORT = 7447
 LEADER, ACTOR_NODES = "learner-host", ("actor-host-b", "actor-host-c")
@@ -159,42 +161,27 @@ def cluster_config(updates: int, tls: Path | None = None) -> dict[str, Any]:
     """Pendulum with tiny networks: 1 buffer and 1 learner on the leader, 1 actor per other node;
     over mutual TLS with the certificates in `tls`, when given."""
     endpoint = f"{'tls' if tls else 'tcp'}/{SUBNET}.1:{PORT}"
-    return {
-        "mode": "cluster",
-        "run": {
-            "name": RUN_NAME,
-            "progress": False,
-            "checkpoint_interval_updates": 100,
-            "log_interval_updates": 50,
-        },
-        "env": {"id": "Pendulum-v1", "max_episode_steps": 50},
-        "algo": {"hidden_layers": 1, "hidden_units": 32, "batch_size": 32},
-        "buffer": {
-            "capacity": 5000,
-            "min_fill": 200,
-            "warmup_steps": 100,
-            # 32 inserts per update of batch 32, at most 3,200 ahead: actors keep pace with the
-            # learner instead of taking the cores, and the ratio lets both of them resume
-            # after the first burst (a tighter one leaves the run to whichever actor was first).
-            "samples_per_insert": 1,
-            "ratio_tolerance": 3200,
-        },
-        "topology": {"actors": 2, "buffers": 1, "learners": 1},
-        "eval": {"interval_updates": 100, "episodes": 1, "best_of": 1},
-        "budget": {"updates": updates},
-        "cluster": {
+    return tiny_cluster(
+        RUN_NAME,
+        endpoint,
+        updates,
+        # 32 inserts per update of batch 32, at most 3,200 ahead: actors keep pace with the
+        # learner instead of taking the cores, and the ratio lets both of them resume after the
+        # first burst (a tighter one leaves the run to whichever actor was first).
+        buffer={"min_fill": 200, "samples_per_insert": 1, "ratio_tolerance": 3200},
+        topology={"actors": 2},
+        cluster={
             "nodes": [
                 {"name": LEADER, "roles": ["owner", "evaluator", "buffer:*", "learner:*"]},
                 {"name": ACTOR_NODES[0], "roles": ["actor:0"]},
                 {"name": ACTOR_NODES[1], "roles": ["actor:1"]},
             ],
-            "listen": [endpoint],
             "connect": [endpoint],
             "restart_backoff_s": 0.5,
             "shutdown_timeout_s": 20,
             **({"tls": tls_files(tls)} if tls else {}),
         },
-    }
+    )
 
 
 @dataclass

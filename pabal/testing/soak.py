@@ -34,6 +34,7 @@ import yaml
 
 from pabal.checkpoint import CheckpointError, load_latest
 from pabal.messages import Heartbeat
+from pabal.testing.configs import tiny_cluster
 from pabal.testing.ports import free_port
 from pabal.transport import keys
 from pabal.transport.base import Channel
@@ -45,35 +46,20 @@ PROCS = [(role, i) for role, n in ROLES.items() for i in range(n)]
 
 
 def cluster_config(root: Path, endpoint: str, updates: int, checkpoint_every: int) -> dict:
-    return {
-        "mode": "cluster",
-        "run": {
-            "name": RUN,
-            "dir": str(root),
-            "progress": False,
-            "checkpoint_interval_updates": checkpoint_every,
-            "log_interval_updates": 500,
-        },
-        "env": {"id": "Pendulum-v1", "max_episode_steps": 50},
-        "algo": {"hidden_layers": 1, "hidden_units": 32, "batch_size": 32},
-        "buffer": {
-            "capacity": 5000,
-            "min_fill": 100,
-            "warmup_steps": 100,
-            # Actors keep pace with the learners instead of taking every core.
-            "samples_per_insert": 1,
-            "ratio_tolerance": 3200,
-        },
-        "topology": {
-            "actors": ROLES["actor"],
-            "buffers": ROLES["buffer"],
-            "learners": ROLES["learner"],
-        },
-        "eval": {"interval_updates": 1000, "episodes": 1, "best_of": 1},
-        "budget": {"updates": updates},
+    return tiny_cluster(
+        RUN,
+        endpoint,
+        updates,
+        run={"dir": str(root), "checkpoint_interval_updates": checkpoint_every,
+             "log_interval_updates": 500},
+        # Actors keep pace with the learners instead of taking every core.
+        buffer={"samples_per_insert": 1, "ratio_tolerance": 3200},
+        topology={"actors": ROLES["actor"], "buffers": ROLES["buffer"],
+                  "learners": ROLES["learner"]},
+        eval={"interval_updates": 1000},
         # Ten kills may hit one process several times; the backoff doubles with each restart.
-        "cluster": {"listen": [endpoint], "restart_backoff_s": 0.5, "max_restarts": 10},
-    }
+        cluster={"restart_backoff_s": 0.5, "max_restarts": 10},
+    )  # fmt: skip
 
 
 @dataclass

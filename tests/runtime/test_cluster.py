@@ -15,6 +15,7 @@ import yaml
 
 from pabal.checkpoint import load_latest
 from pabal.messages import Heartbeat
+from pabal.testing.configs import tiny_cluster
 from pabal.testing.ports import free_port
 from pabal.transport import keys
 from pabal.transport.base import Channel
@@ -25,28 +26,14 @@ pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 
 def cluster_file(tmp_path: Path, updates: int, **extra) -> tuple[Path, str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cfg = {
-        "mode": "cluster",
-        "run": {
-            "name": "c",
-            "dir": str(tmp_path / "runs"),
-            "progress": False,
-            "checkpoint_interval_updates": 100,
-            "log_interval_updates": 50,
-        },
-        "env": {"id": "Pendulum-v1", "max_episode_steps": 50},
-        "algo": {"hidden_layers": 1, "hidden_units": 32, "batch_size": 32},
-        "buffer": {
-            "capacity": 5000,
-            "min_fill": 100,
-            "warmup_steps": 100,
-            "samples_per_insert": None,
-        },
-        "topology": {"actors": 1, "buffers": 1, "learners": 1},
-        "eval": {"interval_updates": 100, "episodes": 1, "best_of": 1},
-        "budget": {"updates": updates},
-        "cluster": {"listen": [endpoint], "restart_backoff_s": 0.2},
-    }
+    cfg = tiny_cluster(
+        "c",
+        endpoint,
+        updates,
+        run={"dir": str(tmp_path / "runs")},
+        buffer={"samples_per_insert": None},
+        cluster={"restart_backoff_s": 0.2},
+    )
     for key, value in extra.items():
         cfg[key] = {**cfg.get(key, {}), **value}
     path = tmp_path / "cluster.yaml"

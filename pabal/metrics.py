@@ -1,0 +1,33 @@
+"""Every metric name a run writes to metrics.csv (and TensorBoard), declared once.
+
+Names are `<role>/<what>`. Besides these, the cluster's metrics.csv takes each process's
+heartbeat counters under `<role>/<counter>` (e.g. `owner/partial_rounds`).
+"""
+
+from __future__ import annotations
+
+EPISODE_RETURN = "actor/episode_return"  # one row per finished training episode
+EPISODE_LENGTH = "actor/episode_length"
+EVAL_SCORE = "eval/score"  # the paper's statistic: mean return of the best k of n episodes
+EVAL_RETURN_MEAN = "eval/return_mean"  # mean return of all n
+CRITIC_LOSS = "learner/critic_loss"
+POLICY_LOSS = "learner/policy_loss"
+Q_MEAN = "learner/q_mean"
+Q_STD = "learner/q_std"
+ENTROPY = "learner/entropy"
+ALPHA = "learner/alpha"
+STALE_DROPPED = "owner/stale_dropped"  # gradients the owner dropped as computed on old weights
+BUFFER_SIZE = "buffer/size"  # single-process mode: transitions stored
+
+
+def outcome_rate(outcome: str) -> str:
+    """The share of evaluation episodes that ended in `outcome` (merge env), e.g. success."""
+    return f"eval/{outcome}_rate"
+
+
+def learning_rate(group: str) -> str:
+    """The owner's current learning rate of a parameter group (policy, critic, log_alpha)."""
+    return f"owner/lr_{group}"
+
+
+SUCCESS_RATE = outcome_rate("success")
