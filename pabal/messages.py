@@ -110,7 +110,6 @@ class EvalMessage:
     """An evaluation of the weights at `version`: the paper's mean of the best k of n returns."""
 
     version: int
-    env_steps: int
     returns: tuple[float, ...]
     score: float
     outcomes: tuple[str, ...] = ()

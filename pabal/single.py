@@ -154,7 +154,7 @@ class SingleProcessTrainer:
         self.run_dir.write_metrics(self.actor.env_steps, self.owner.version, values)
 
     def _evaluate(self) -> None:
-        result = self.evaluator.evaluate(self.actor.env_steps)
+        result = self.evaluator.evaluate()
         self.evaluations.append(result)
         self.run_dir.write_metrics(self.actor.env_steps, self.owner.version, eval_metrics(result))
         self.run_dir.event(
@@ -196,10 +196,7 @@ class SingleProcessTrainer:
             },
             "buffer": {"rng": self.buffer.rng.bit_generator.state},
             "evaluator": {"evaluations": self.evaluator.evaluations},
-            "evaluations": [
-                {"version": e.version, "env_steps": e.env_steps, "score": e.score}
-                for e in self.evaluations
-            ],
+            "evaluations": [{"version": e.version, "score": e.score} for e in self.evaluations],
         }
 
     def _restore(self, state: dict[str, Any]) -> None:
@@ -219,9 +216,7 @@ class SingleProcessTrainer:
         self.buffer.rng.bit_generator.state = state["buffer"]["rng"]
         self.evaluator.evaluations = int(state["evaluator"]["evaluations"])
         self.evaluations = [
-            EvalMessage(
-                version=e["version"], env_steps=e["env_steps"], returns=(), score=e["score"]
-            )
+            EvalMessage(version=e["version"], returns=(), score=e["score"])
             for e in state["evaluations"]
         ]
 

@@ -19,7 +19,7 @@ def evaluator(tmp_path, seed=0) -> EvaluatorRole:
 
 
 def result(version, outcomes, score=0.0) -> EvalMessage:
-    return EvalMessage(version, 0, (score,) * len(outcomes), score, tuple(outcomes))
+    return EvalMessage(version, (score,) * len(outcomes), score, tuple(outcomes))
 
 
 def test_success_rate_first_then_score():

@@ -157,10 +157,7 @@ def eval_history(run_dir: Path) -> list[EvalMessage]:
         rows = read_rows(run_dir)
     except SummaryError:
         return []
-    return [
-        EvalMessage(version=p.updates, env_steps=p.env_steps, returns=(), score=p.score)
-        for p in eval_points(rows)
-    ]
+    return [EvalMessage(version=p.updates, returns=(), score=p.score) for p in eval_points(rows)]
 
 
 # ------------------------------------------------------------------------ summarizing

@@ -99,7 +99,7 @@ class EvaluatorRole:
     def rejected(self) -> int:
         return self.copy.rejected
 
-    def evaluate(self, env_steps: int) -> EvalMessage:
+    def evaluate(self) -> EvalMessage:
         """Evaluate the newest weights received on the validation scenes seed, seed + 1, ..."""
         self.update()
         returns, outcomes = [], []
@@ -110,7 +110,6 @@ class EvaluatorRole:
         self.evaluations += 1
         message = EvalMessage(
             version=self.version,
-            env_steps=env_steps,
             returns=tuple(returns),
             score=best_k_mean(returns, self.best_of),
             outcomes=tuple(outcomes),

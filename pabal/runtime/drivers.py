@@ -241,7 +241,7 @@ class EvaluatorDriver:
             self._done = interval
         if interval <= self._done:
             return False
-        self.role.evaluate(env_steps=0)
+        self.role.evaluate()
         self._done = interval
         return True
 

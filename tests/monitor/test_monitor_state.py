@@ -218,8 +218,8 @@ def test_outcome_rates():
 
 def test_eval_and_episode_views():
     t = tracker()
-    t.observe_eval(EvalMessage(100, 0, (), -500.0), at=None)  # from metrics.csv
-    t.observe_eval(EvalMessage(200, 0, (-300.0, -100.0), -100.0, ("success", "collision")), 3.0)
+    t.observe_eval(EvalMessage(100, (), -500.0), at=None)  # from metrics.csv
+    t.observe_eval(EvalMessage(200, (-300.0, -100.0), -100.0, ("success", "collision")), 3.0)
     t.observe_episode(EpisodeMessage(0, 50, -250.0, 50, "timeout"))
     snap = t.snapshot(4.0)
     assert snap.eval.scores == (-500.0, -100.0) and snap.eval.return_mean == -200.0
@@ -272,8 +272,8 @@ def busy_tracker() -> Tracker:
         for i in range(6):
             t.observe(beat("actor", i, uptime=s, pid=10_000 + i, env_steps=1e7 + s), at=s)
             t.observe(beat("learner", i, uptime=s, updates=1e5, weight_version=999_990.0), at=s)
-    t.observe_eval(EvalMessage(1, 0, (-1.0,), -1.0, ("collision",)), 0.0)
-    t.observe_eval(EvalMessage(2, 0, (-0.5,), -0.5, ("success",)), 1.0)
+    t.observe_eval(EvalMessage(1, (-1.0,), -1.0, ("collision",)), 0.0)
+    t.observe_eval(EvalMessage(2, (-0.5,), -0.5, ("success",)), 1.0)
     return t
 
 

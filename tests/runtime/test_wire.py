@@ -58,7 +58,7 @@ EXAMPLES = [
     ),
     WeightsMessage(1, 3, {"policy": np.ones(10, np.float32)}),
     EpisodeMessage(0, 100, -3.5, 50, "success"),
-    EvalMessage(4, 10, (1.0, 2.0), 1.5, ("success", "timeout")),
+    EvalMessage(4, (1.0, 2.0), 1.5, ("success", "timeout")),
     Heartbeat("actor", 0, "host", 123, "running", 1.5, 0, {"env_steps": 10.0}),
     BatchRequest(256),
     BatchReply(None),
