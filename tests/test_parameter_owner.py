@@ -151,3 +151,11 @@ def test_a_sync_round_missing_a_learner_is_applied_after_the_timeout(monkeypatch
     clock[0] += parameter_owner.ROUND_TIMEOUT_S + 0.1
     role.step()
     assert role.version == 1 and role.partial_rounds == 1
+
+
+def test_a_sync_share_without_the_policy_part_the_round_has_is_rejected():
+    role, _ = owner(combine="sync", learners=2)
+    role.apply(share(role, 0, 1.0, 10))
+    assert not role.apply(gradient(role, learner=1, policy=None, log_alpha=None))
+    assert role.rejected == 1 and role.version == 0
+    assert role.apply(share(role, 1, 1.0, 10)) and role.version == 1

@@ -81,6 +81,9 @@ class ParameterOwnerRole:
         if self.combine == "async":
             self._update([msg])
             return True
+        if self._round and _has_policy(msg) != _has_policy(next(iter(self._round.values()))):
+            self.rejected += 1  # learners disagree on the policy delay: not one update
+            return False
         if not self._round:
             self._round_opened = time.monotonic()
         self._round[msg.learner] = msg  # a learner's repeat for the version replaces its share
@@ -147,3 +150,7 @@ class ParameterOwnerRole:
         self.model.load_weights(state["weights"], int(state["version"]))
         self.optimizer.load_state_dict(state["optimizer"])
         self.stale_dropped = int(state["stale_dropped"])
+
+
+def _has_policy(msg: Gradients[np.ndarray]) -> bool:
+    return msg.policy is not None
