@@ -19,7 +19,7 @@ from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
 from pabal.config import TrainConfig
 from pabal.messages import EpisodeMessage, EvalMessage
 from pabal.progress import TrainingProgress
-from pabal.roles.evaluator import eval_metrics
+from pabal.roles.evaluator import record_evaluation
 from pabal.rundir import RunDir
 from pabal.runtime.signals import StopRequest
 from pabal.transport.base import Channel
@@ -156,14 +156,7 @@ class SingleProcessTrainer:
     def _evaluate(self) -> None:
         result = self.evaluator.evaluate()
         self.evaluations.append(result)
-        self.run_dir.write_metrics(self.actor.env_steps, self.owner.version, eval_metrics(result))
-        self.run_dir.event(
-            "eval",
-            updates=result.version,
-            best_of=self.cfg.eval.best_of,
-            episodes=len(result.returns),
-            score=result.score,
-        )
+        record_evaluation(self.run_dir, self.actor.env_steps, result, self.cfg.eval.best_of)
 
     # --------------------------------------------------------- checkpoints
     def _checkpoint(self) -> str | None:

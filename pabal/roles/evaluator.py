@@ -15,6 +15,7 @@ from pabal.algo.networks import TanhGaussianPolicy
 from pabal.checkpoint import CheckpointError, load_best, save_best
 from pabal.messages import EvalMessage
 from pabal.roles.policy_copy import PolicyCopy
+from pabal.rundir import RunDir
 from pabal.transport.base import Channel, Transport
 
 # Outcomes the merge env reports, in display order; others follow alphabetically.
@@ -39,6 +40,18 @@ def eval_metrics(result: EvalMessage) -> dict[str, float]:
     }
     values.update({metrics.outcome_rate(o): r for o, r in outcome_rates(result.outcomes).items()})
     return values
+
+
+def record_evaluation(run_dir: RunDir, env_steps: int, result: EvalMessage, best_of: int) -> None:
+    """An evaluation into the run directory: its metrics.csv rows and its event."""
+    run_dir.write_metrics(env_steps, result.version, eval_metrics(result))
+    run_dir.event(
+        "eval",
+        updates=result.version,
+        best_of=best_of,
+        episodes=len(result.returns),
+        score=result.score,
+    )
 
 
 def validation_key(result: EvalMessage) -> tuple[float, float]:

@@ -18,7 +18,7 @@ from pabal import metrics
 from pabal.config import ConfigError, TrainConfig, placement
 from pabal.messages import Control, EpisodeMessage, EvalMessage, Heartbeat
 from pabal.progress import TrainingProgress
-from pabal.roles.evaluator import eval_metrics
+from pabal.roles.evaluator import record_evaluation
 from pabal.rundir import RunDir
 from pabal.runtime.signals import StopRequest
 from pabal.runtime.supervisor import CannotRun, Supervisor, python_module
@@ -107,14 +107,7 @@ class Recorder:
         results: list[EvalMessage] = self.evals.drain()
         for ev in results:
             self.last_eval = ev.score
-            self.run_dir.write_metrics(self.env_steps, ev.version, eval_metrics(ev))
-            self.run_dir.event(
-                "eval",
-                updates=ev.version,
-                best_of=self.cfg.eval.best_of,
-                episodes=len(ev.returns),
-                score=ev.score,
-            )
+            record_evaluation(self.run_dir, self.env_steps, ev, self.cfg.eval.best_of)
 
     def _count_actor(self, index: int, steps: float) -> None:
         """Sum env steps across actor restarts (a restarted actor counts from zero again)."""

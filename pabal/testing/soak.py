@@ -36,6 +36,7 @@ from pabal.checkpoint import CheckpointError, load_latest
 from pabal.messages import Heartbeat
 from pabal.testing.configs import tiny_cluster
 from pabal.testing.ports import free_port
+from pabal.testing.processes import stop_launcher
 from pabal.transport import keys
 from pabal.transport.base import Channel
 from pabal.transport.zenoh_transport import ZenohTransport, session_config
@@ -292,13 +293,7 @@ def soak(args: argparse.Namespace, root: Path) -> int:
             problems.append(f"the run did not reach its budget within {args.timeout:.0f} s")
     finally:
         watch.close()
-        if launcher.poll() is None:  # interrupted: let the launcher stop its processes
-            launcher.send_signal(signal.SIGINT)
-            try:
-                launcher.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                launcher.kill()
-                launcher.wait()
+        stop_launcher(launcher)  # interrupted: let the launcher stop its processes
     elapsed = time.monotonic() - started
 
     problems += counter_problems(watch.beats("owner"), kills)

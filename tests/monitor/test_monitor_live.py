@@ -19,6 +19,7 @@ from runtime.test_cluster import cluster_file, launch
 from pabal.cli.monitor import EXIT_NO_CLUSTER, EXIT_OK, EXIT_UNHEALTHY
 from pabal.messages import Heartbeat
 from pabal.testing.ports import free_port
+from pabal.testing.processes import stop_launcher
 from pabal.transport import keys
 from pabal.transport.base import Channel
 from pabal.transport.zenoh_transport import ZenohTransport, session_config
@@ -160,9 +161,4 @@ def test_cluster_alive_advancing_then_killed_process_dead_then_restarted(tmp_pat
         if watcher is not None:
             watcher.terminate()
             watcher.wait(10)
-        launcher.send_signal(signal.SIGINT)
-        try:
-            launcher.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            launcher.kill()
-            launcher.communicate()
+        stop_launcher(launcher)
