@@ -34,6 +34,8 @@ EVENT_LINES: dict[str, str] = {
     "stop": "stop at updates={updates} env_steps={env_steps}",
     "node_stopped": "node {node}: stopped",
 }
+# Fields readers count with: whole numbers in every event that has them.
+COUNT_FIELDS = frozenset({"updates", "env_steps", "processes", "restarts", "code"})
 SESSION_STARTS = frozenset({"start", "node_started"})
 SESSION_ENDS = frozenset({"stop", "node_stopped"})
 
@@ -48,6 +50,15 @@ class Event:
 
     def line(self) -> str:
         return EVENT_LINES[self.kind].format(**self.fields)
+
+
+def _well_formed(event: Event) -> bool:
+    try:
+        event.line()
+    except (KeyError, ValueError, TypeError, IndexError):
+        return False
+    counts = (event.fields[k] for k in COUNT_FIELDS & event.fields.keys())
+    return all(isinstance(v, int) and not isinstance(v, bool) for v in counts)
 
 
 class RunDir:
@@ -110,7 +121,9 @@ class RunDir:
 
     @staticmethod
     def read_events(root: Path) -> list[Event]:
-        """events.jsonl, skipping a line a killed run left unfinished."""
+        """events.jsonl, skipping what a reader cannot trust: a line a killed run left
+        unfinished, an unknown kind, or an event without its fields or with counts that are
+        not whole numbers (a hand-edited file)."""
         path = root / "events.jsonl"
         if not path.exists():
             return []
@@ -121,7 +134,7 @@ class RunDir:
                 when, kind = float(entry.pop("time")), str(entry.pop("event"))
             except (ValueError, KeyError, TypeError, AttributeError):
                 continue
-            if kind in EVENT_LINES:
+            if kind in EVENT_LINES and _well_formed(Event(kind, entry, when)):
                 events.append(Event(kind, entry, when))
         return events
 

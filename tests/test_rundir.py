@@ -36,7 +36,11 @@ def test_unknown_events_and_missing_fields_are_refused_before_anything_is_writte
 
 def test_reading_skips_broken_lines_and_unknown_kinds(tmp_path):
     (tmp_path / "events.jsonl").write_text(
-        '{"time": 1, "event": "interrupted"}\n[1]\n{"time": 2, "event": "later_kind"}\n{"ti'
+        '{"time": 1, "event": "interrupted"}\n[1]\n{"time": 2, "event": "later_kind"}\n'
+        '{"time": 3, "event": "restarted", "restarts": 1}\n'  # no process
+        '{"time": 4, "event": "stop", "updates": "many", "env_steps": 1}\n'
+        '{"time": 5, "event": "eval", "updates": 1, "best_of": 1, "episodes": 1, "score": "x"}\n'
+        '{"ti'
     )
     assert RunDir.read_events(tmp_path) == [Event("interrupted", {}, 1.0)]
     assert set(EVENT_LINES) >= {"start", "stop", "node_started", "node_stopped", "eval"}

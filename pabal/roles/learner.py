@@ -130,4 +130,4 @@ class LearnerRole:
 
     def _message(self, grads: Gradients[torch.Tensor]) -> Gradients[np.ndarray]:
         on_host = grads.map(lambda t: t.detach().cpu().numpy())
-        return dataclasses.replace(on_host, learner=self.index, samples=self.batch_size)
+        return dataclasses.replace(on_host, learner=self.index)
