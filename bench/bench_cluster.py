@@ -169,7 +169,7 @@ def wire() -> None:
     model = DSACModel(56, torch.tensor([-3.0, -0.7]), torch.tensor([3.0, 0.7]), AlgoConfig())
     w = {g: t.numpy() for g, t in model.weights().items()}
     grad = Gradients(
-        0, 0, 0, 256, w["critic"], w["policy"], w["log_alpha"], w["mean_std"], {"a": 1.0}
+        0, 0, 0, 0, 256, w["critic"], w["policy"], w["log_alpha"], w["mean_std"], {"a": 1.0}
     )
     obs = np.zeros((32, 56), np.float32)
     flags = np.zeros(32, np.uint8)

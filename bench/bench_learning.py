@@ -2,7 +2,7 @@
 the default 6/4/6 cluster, for the same number of updates and several seeds.
 
     python bench/bench_learning.py [--config configs/cluster.yaml] [--updates 5000]
-        [--seeds 0 1 2] [--eval-interval 1000] [--modes single 1/1/1 6/4/6 6/4/6-async]
+        [--seeds 0 1 2] [--eval-interval 1000] [--modes single 1/1/1 6/4/6 ...]
         [--set KEY=VALUE ...] [--out DIR]
 
 Each run is `pabal-launch CONFIG --set ...` (so what is measured is what a user runs), one after
@@ -30,10 +30,13 @@ from pabal.monitor.summary import eval_points, read_rows, summarize
 LAUNCH = str(Path(sys.executable).with_name("pabal-launch"))
 ONE = ["mode=cluster", "topology.actors=1", "topology.buffers=1", "topology.learners=1"]
 DEFAULT = ["mode=cluster", "topology.actors=6", "topology.buffers=4", "topology.learners=6"]
+LOCKSTEP = ["owner.combine=sync", "owner.rounds_in_flight=1"]
 MODES = {  # name -> --set overrides
     "single": ["mode=single"],
     "1/1/1": [*ONE, "owner.combine=sync"],
     "6/4/6": [*DEFAULT, "owner.combine=sync"],
+    "1/1/1-lockstep": [*ONE, *LOCKSTEP],
+    "6/4/6-lockstep": [*DEFAULT, *LOCKSTEP, "owner.learners_per_round=6"],
     "6/4/6-async": [*DEFAULT, "owner.combine=async"],
 }
 

@@ -22,6 +22,7 @@ from pabal.roles.buffer import BufferRole, SampleToInsertRatio
 from pabal.roles.evaluator import EvaluatorRole
 from pabal.roles.learner import LearnerRole
 from pabal.roles.parameter_owner import ParameterOwnerRole
+from pabal.roles.rounds import RoundPlan
 from pabal.transport.base import Transport
 
 # Gymnasium namespaces whose environments register when this module is imported.
@@ -147,18 +148,30 @@ def build_learner(
     num_buffers: int,
     num_learners: int,
 ) -> LearnerRole:
-    sync = cfg.owner.combine == "sync"
-    shares = batch_shares(cfg.algo.batch_size, num_learners if sync else 1)
+    plan = round_plan(cfg, num_learners)
+    batch_size = cfg.algo.batch_size
+    if plan is not None:  # this learner's share of its rounds' batches
+        group = plan.members(plan.group_of(index))
+        batch_size = batch_shares(batch_size, len(group))[group.index(index)]
     return LearnerRole(
         index,
         model,
         transport,
         num_buffers=num_buffers,
-        batch_size=shares[index if sync else 0],
+        batch_size=batch_size,
         gradients_per_version=cfg.learner.gradients_per_version,
-        delay_by_version=sync,
+        plan=plan,
         seed=cfg.run.seed + 3000 * (index + 1),
     )
+
+
+def round_plan(cfg: TrainConfig, num_learners: int) -> RoundPlan | None:
+    """Under owner.combine sync, who computes which round (None under async)."""
+    owner = cfg.owner
+    if owner.combine != "sync":
+        return None
+    per_round = min(owner.learners_per_round or 1, num_learners)  # one learner in single mode
+    return RoundPlan(num_learners, owner.rounds_in_flight or 1, num_learners // per_round)
 
 
 def build_owner(
@@ -171,7 +184,8 @@ def build_owner(
         transport,
         combine=cfg.owner.combine,
         learners=num_learners,
-        max_staleness=cfg.owner.max_staleness,
+        plan=round_plan(cfg, num_learners),
+        max_staleness=cfg.owner.max_staleness or 0,
         publish_interval=cfg.owner.publish_interval,
     )
 

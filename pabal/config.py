@@ -135,16 +135,52 @@ class LearnerConfig(Strict):
 class OwnerConfig(Strict):
     """How the parameter owner turns gradients into updates and broadcasts weights."""
 
-    # "sync": all learners compute on the same version, each on its share of algo.batch_size,
-    # and the owner averages the shares into one Adam step (synchronous data parallelism), so an
-    # update is single mode's update whatever the topology. "async": every gradient is one Adam
-    # step on arrival, computed on whatever version its learner held (the paper's PABAL).
+    # "sync": update v is the sample-weighted mean of one batch's shares (each learner of the
+    # round's group computes one share of algo.batch_size), applied as one Adam step: single
+    # mode's update in any topology, up to the staleness rounds_in_flight allows. "async":
+    # every gradient is one Adam step on arrival, computed on whatever version its learner
+    # held (the paper's PABAL).
     combine: Literal["sync", "async"] = "sync"
-    # async only: broadcast weights every k applied updates (sync broadcasts every version).
+    # sync only (default 2): consecutive updates being computed at once. 1 is lockstep (each
+    # share on the newest weights); k lets the next k - 1 rounds be computed while the owner
+    # applies the current one, each share at most k - 1 versions stale (pabal/roles/rounds.py).
+    rounds_in_flight: int | None = Field(default=None, ge=1)
+    # sync only (default 1): learners sharing each round's batch; the others take the next
+    # rounds in turn. topology.learners must be a multiple. 1 keeps at most rounds_in_flight
+    # learners computing at once (a small machine); more splits each batch (many cores).
+    learners_per_round: int | None = Field(default=None, ge=1)
+    # async only: broadcast weights every k applied updates (sync sends every version).
     publish_interval: int = Field(default=1, ge=1)
-    # async only: drop gradients computed on weights more than this many versions old
-    # (counted); sync drops every gradient not computed on the current version.
-    max_staleness: int = Field(default=32, ge=0)
+    # async only (default 32): drop gradients computed on weights more than this many versions
+    # old (counted). Under sync the bound is rounds_in_flight - 1.
+    max_staleness: int | None = Field(default=None, ge=0)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _defaults_of_the_combine(cls, data: Any) -> Any:
+        """Fill in the defaults of the keys the chosen combine uses (the resolved config shows
+        them); the other combine's keys stay null."""
+        if not isinstance(data, dict):
+            return data
+        own = COMBINE_KEYS.get(data.get("combine", "sync"), {})  # a bad combine fails later
+        return {**data, **{k: v for k, v in own.items() if data.get(k) is None}}
+
+    @model_validator(mode="after")
+    def _keys_of_the_other_combine_are_unset(self) -> OwnerConfig:
+        other = "async" if self.combine == "sync" else "sync"
+        for key in COMBINE_KEYS[other]:
+            if getattr(self, key) is not None:
+                raise ValueError(
+                    f"owner.{key} is for owner.combine {other}, not {self.combine}: remove it"
+                )
+        return self
+
+
+# The owner keys each combine uses, with their defaults.
+COMBINE_KEYS: dict[str, dict[str, int]] = {
+    "sync": {"rounds_in_flight": 2, "learners_per_round": 1},
+    "async": {"max_staleness": 32},
+}
 
 
 class TopologyConfig(Strict):
@@ -310,11 +346,18 @@ class TrainConfig(Strict):
                     "version and takes one share from each learner): set them to 1, or "
                     "owner.combine to async"
                 )
-            if self.algo.batch_size < learners:
+            per_round = self.owner.learners_per_round or 1
+            if learners % per_round:
                 raise ValueError(
-                    f"algo.batch_size ({self.algo.batch_size}) is smaller than topology.learners "
-                    f"({learners}): with owner.combine sync each learner computes on a share of "
-                    "the batch; raise algo.batch_size or lower topology.learners"
+                    f"topology.learners ({learners}) is not a multiple of "
+                    f"owner.learners_per_round ({per_round}): set owner.learners_per_round to a "
+                    f"divisor of {learners}"
+                )
+            if self.algo.batch_size < per_round:
+                raise ValueError(
+                    f"algo.batch_size ({self.algo.batch_size}) is smaller than "
+                    f"owner.learners_per_round ({per_round}): each of those learners computes "
+                    "a share of the batch; raise algo.batch_size or lower learners_per_round"
                 )
             return self
         sent = learners * per_version

@@ -12,7 +12,7 @@ from typing import Generic, NamedTuple, TypeVar
 
 import numpy as np
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 A = TypeVar("A")
 B = TypeVar("B")
@@ -47,12 +47,15 @@ class TransitionChunk:
 @dataclass(frozen=True)
 class Gradients(Generic[A]):
     """Flat gradients of one batch: torch tensors where computed and applied, numpy arrays on
-    the wire. Tagged with the learner, the weights (incarnation, version) used and the number
-    of transitions they average over (the owner weighs shares of a batch by it)."""
+    the wire. Tagged with the learner, the weights (incarnation, version) used, the round
+    (the owner's version the gradient is meant to update; under sync up to
+    `owner.rounds_in_flight - 1` ahead of `version`, under async equal to it) and the number
+    of transitions they average over (the owner weighs shares of a round by it)."""
 
     learner: int
     incarnation: int
     version: int
+    round: int
     samples: int
     critic: A
     # Present every `delay` steps: the policy and temperature move together (Algorithm 1).
@@ -71,6 +74,7 @@ class Gradients(Generic[A]):
             learner=self.learner,
             incarnation=self.incarnation,
             version=self.version,
+            round=self.round,
             samples=self.samples,
             critic=convert(self.critic),
             policy=opt(self.policy),

@@ -130,13 +130,30 @@ def test_learners_must_send_enough_gradients_per_broadcast(learners, per_version
     [
         (["owner.publish_interval=2"], r"owner\.publish_interval \(2\) .* must be 1"),
         (["learner.gradients_per_version=3"], r"gradients_per_version \(3\) must be 1"),
-        (["algo.batch_size=4", "topology.learners=6"], r"algo\.batch_size \(4\) is smaller"),
+        (
+            ["algo.batch_size=2", "topology.learners=6", "owner.learners_per_round=3"],
+            r"algo\.batch_size \(2\) is smaller than owner\.learners_per_round \(3\)",
+        ),
+        (["owner.max_staleness=4"], r"owner\.max_staleness is for owner\.combine async"),
     ],
 )
 def test_sync_combine_rejects_async_pacing_and_tiny_batches(sets, match):
     with pytest.raises(ConfigError, match=match):
         load_config(None, ["mode=cluster", "owner.combine=sync", *sets])
     load_config(None, ["mode=cluster", "owner.combine=async", *sets[:1]])
+
+
+def test_learners_per_round_must_divide_the_learners():
+    sets = ["mode=cluster", "topology.learners=6"]
+    load_config(None, [*sets, "owner.learners_per_round=3"])
+    with pytest.raises(ConfigError, match=r"not a multiple of owner\.learners_per_round \(4\)"):
+        load_config(None, [*sets, "owner.learners_per_round=4"])
+
+
+def test_rounds_in_flight_is_refused_under_async():
+    with pytest.raises(ConfigError, match=r"owner\.rounds_in_flight is for owner\.combine sync"):
+        load_config(None, ["mode=cluster", "owner.combine=async", "owner.rounds_in_flight=3"])
+    load_config(None, ["mode=cluster", "owner.combine=async"])
 
 
 @pytest.mark.parametrize(("batch", "learners"), [(256, 1), (256, 6), (7, 7), (10, 4)])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -220,10 +221,12 @@ def test_the_weighted_mean_of_shares_is_the_whole_batch_gradient(monkeypatch, na
         assert torch.allclose(getattr(mean, group), getattr(whole, group), atol=1e-5), group
 
 
-def test_gradients_of_different_versions_are_not_averaged():
+def test_gradients_of_different_rounds_are_not_averaged():
     model, batch = make_model(), make_batch(8)
     a = compute_gradients(model, batch, step=0)
     model.version += 1
     b = compute_gradients(model, batch, step=0)
-    with pytest.raises(ValueError, match="versions"):
+    with pytest.raises(ValueError, match="rounds"):
         average_gradients([a, b], [8, 8])
+    one_round = average_gradients([a, dataclasses.replace(b, round=a.round)], [8, 8])
+    assert one_round.version == a.version  # shares of one round: the oldest weights used

@@ -14,11 +14,14 @@ from pabal.config import AlgoConfig
 from pabal.messages import Gradients, WeightsMessage
 from pabal.roles import parameter_owner
 from pabal.roles.parameter_owner import MAX_ABS_GRADIENT, ParameterOwnerRole
+from pabal.roles.rounds import RoundPlan
 from pabal.transport.base import Channel
 from pabal.transport.inproc import InProcTransport
 
 
-def owner(max_staleness=2, publish_interval=1, combine="async", learners=3):
+def owner(
+    max_staleness=2, publish_interval=1, combine="async", learners=3, rounds_in_flight=1, groups=1
+):
     torch.manual_seed(0)
     cfg = AlgoConfig(hidden_layers=1, hidden_units=8)
     model = DSACModel(3, torch.tensor([-1.0]), torch.tensor([1.0]), cfg)
@@ -30,18 +33,21 @@ def owner(max_staleness=2, publish_interval=1, combine="async", learners=3):
         transport,
         combine=combine,
         learners=learners,
+        plan=RoundPlan(learners, rounds_in_flight, groups),
         max_staleness=max_staleness,
         publish_interval=publish_interval,
     )
     return role, transport
 
 
-def gradient(role: ParameterOwnerRole, version=None, **changes) -> Gradients:
+def gradient(role: ParameterOwnerRole, version=None, round_=None, **changes) -> Gradients:
     flat = role.model.flat
+    version = role.version if version is None else version
     msg = Gradients(
         learner=0,
         incarnation=role.model.incarnation,
-        version=role.version if version is None else version,
+        version=version,
+        round=version if round_ is None else round_,
         samples=64,
         critic=np.full(flat["critic"].numel(), 0.01, np.float32),
         policy=np.full(flat["policy"].numel(), 0.01, np.float32),
@@ -84,6 +90,7 @@ def test_a_gradient_of_a_former_owner_life_is_dropped():
         lambda g: {"version": -1},
         lambda g: {"samples": 0},
         lambda g: {"learner": 3},  # only learners 0-2 exist
+        lambda g: {"round": 1},  # async: a gradient is for the version it was computed on
     ],
 )
 def test_malformed_gradients_are_rejected_and_counted(change):
@@ -102,7 +109,7 @@ def test_critic_only_gradients_leave_the_policy_alone():
 
 def test_weights_are_broadcast_every_publish_interval():
     role, transport = owner(publish_interval=2)
-    weights = transport.subscribe(Channel.WEIGHTS)
+    weights = transport.subscribe(Channel.WEIGHTS, 0)
     got: list[WeightsMessage] = []
     for _ in range(4):
         role.apply(gradient(role))
@@ -111,9 +118,12 @@ def test_weights_are_broadcast_every_publish_interval():
     assert all(w.incarnation == 7 for w in got)
 
 
-def share(role: ParameterOwnerRole, learner: int, value: float, samples: int) -> Gradients:
+def share(
+    role: ParameterOwnerRole, learner: int, value: float, samples: int = 10, **where
+) -> Gradients:
     n = role.model.flat["critic"].numel()
-    return gradient(role, learner=learner, samples=samples, critic=np.full(n, value, np.float32))
+    critic = np.full(n, value, np.float32)
+    return gradient(role, learner=learner, samples=samples, critic=critic, **where)
 
 
 def test_sync_applies_one_update_of_the_sample_weighted_mean_once_every_share_is_in():
@@ -138,7 +148,7 @@ def test_sync_drops_shares_of_any_older_version_and_a_repeat_replaces_a_share():
     assert role.stale_dropped == 1  # max_staleness is async's: sync takes the current version
     role.apply(share(role, 0, 1.0, 10))
     role.apply(share(role, 0, 5.0, 10))  # the same learner again: no second share
-    assert role.version == 1 and len(role._round) == 1
+    assert role.version == 1 and len(role._rounds[1]) == 1
 
 
 def test_a_sync_round_missing_a_learner_is_applied_after_the_timeout(monkeypatch):
@@ -159,3 +169,79 @@ def test_a_sync_share_without_the_policy_part_the_round_has_is_rejected():
     assert not role.apply(gradient(role, learner=1, policy=None, log_alpha=None))
     assert role.rejected == 1 and role.version == 0
     assert role.apply(share(role, 1, 1.0, 10)) and role.version == 1
+
+
+def test_pipelined_shares_of_the_next_round_wait_for_it_and_then_apply_in_order():
+    """Two rounds in flight, one learner: round 1 computed on version 0 is held until round 0
+    is applied, then applied at once; a share two rounds ahead is refused."""
+    role, _ = owner(combine="sync", learners=1, rounds_in_flight=2)
+    assert not role.apply(share(role, 0, 1.0, version=0, round_=2))
+    assert role.rejected == 1
+    assert role.apply(share(role, 0, 1.0, version=0, round_=1))
+    assert role.version == 0  # round 0 first
+    assert role.apply(share(role, 0, 1.0, version=0, round_=0))
+    assert role.version == 2 and role.stale_dropped == 0
+
+
+def test_pipelined_rounds_go_to_groups_in_turn():
+    """Four learners, two rounds in flight: learners 0 and 2 share the even rounds, 1 and 3
+    the odd ones; a learner's share of another group's round is refused."""
+    role, _ = owner(combine="sync", learners=4, rounds_in_flight=2, groups=2)
+    assert not role.apply(share(role, 1, 1.0, version=0, round_=0))
+    assert role.rejected == 1
+    role.apply(share(role, 1, 1.0, version=0, round_=1))
+    role.apply(share(role, 3, 1.0, version=0, round_=1))
+    role.apply(share(role, 0, 1.0, version=0, round_=0))
+    assert role.version == 0  # learner 2's share of round 0 is missing
+    role.apply(share(role, 2, 1.0, version=0, round_=0))
+    assert role.version == 2
+
+
+def test_a_share_of_a_round_already_applied_is_stale():
+    role, _ = owner(combine="sync", learners=1, rounds_in_flight=3)
+    role.apply(share(role, 0, 1.0, version=0, round_=0))
+    assert not role.apply(share(role, 0, 1.0, version=0, round_=0))
+    assert role.stale_dropped == 1 and role.version == 1
+
+
+def test_a_round_whose_whole_group_is_gone_is_skipped_after_the_timeout(monkeypatch):
+    """Learner 0 (even rounds) is gone: round 0 never gets a share, round 1 waits behind it.
+    After the timeout the owner publishes the same weights as version 1 and applies round 1."""
+    role, transport = owner(combine="sync", learners=2, rounds_in_flight=2, groups=2)
+    groups = [transport.subscribe(Channel.WEIGHTS, g) for g in range(2)]
+    clock = [100.0]
+    monkeypatch.setattr(parameter_owner.time, "monotonic", lambda: clock[0])
+    before = role.model.flat["critic"].data.clone()
+    role.apply(share(role, 1, 1.0, version=0, round_=1))
+    role.step()
+    assert role.version == 0
+    clock[0] += parameter_owner.ROUND_TIMEOUT_S + 0.1
+    role.step()
+    # the skip's version 1 goes to every group; round 1's update (2) to the group it enables
+    assert [[w.version for w in g.drain()] for g in groups] == [[1], [2]]
+    assert role.version == 2 and role.partial_rounds == 1
+    assert not torch.equal(before, role.model.flat["critic"].data)
+
+
+def test_a_sync_version_goes_to_the_group_it_lets_compute_and_a_republish_to_all():
+    """Three groups, three rounds in flight: version v lets group (v + 2) % 3 compute round
+    v + 2, so only that group is sent v; the start-up publish reaches every group."""
+    role, transport = owner(combine="sync", learners=3, rounds_in_flight=3, groups=3)
+    groups = [transport.subscribe(Channel.WEIGHTS, g) for g in range(3)]
+    role.publish()
+    assert [[w.version for w in g.drain()] for g in groups] == [[0], [0], [0]]
+    role.apply(share(role, 0, 1.0, version=0, round_=0))
+    role.apply(share(role, 1, 1.0, version=0, round_=1))
+    assert [[w.version for w in g.drain()] for g in groups] == [[1], [2], []]
+
+
+def test_one_learner_per_round_keeps_only_rounds_in_flight_learners_busy():
+    """Six learners, one per round, two rounds in flight: version v goes to the learner of
+    round v + 1 alone, and a share of round 2 on version 0 is refused."""
+    role, transport = owner(combine="sync", learners=6, rounds_in_flight=2, groups=6)
+    learners = [transport.subscribe(Channel.WEIGHTS, g) for g in range(6)]
+    assert not role.apply(share(role, 2, 1.0, version=0, round_=2))
+    role.apply(share(role, 1, 1.0, version=0, round_=1))
+    role.apply(share(role, 0, 1.0, version=0, round_=0))
+    assert role.version == 2
+    assert [[w.version for w in g.drain()] for g in learners] == [[], [], [1], [2], [], []]

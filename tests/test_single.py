@@ -164,13 +164,13 @@ def test_restarted_owner_outranks_its_former_self():
     model = DSACModel(3, low, high, cfg)
     learner = LearnerRole(0, model, transport, num_buffers=1, batch_size=4, seed=0)
     groups = {g: w.numpy().copy() for g, w in model.weights().items()}
-    transport.publish(Channel.WEIGHTS, WeightsMessage(incarnation=1, version=500, groups=groups))
+    transport.publish(Channel.WEIGHTS, WeightsMessage(1, 500, groups), 0)
     learner.update()
     assert (model.incarnation, model.version) == (1, 500)
-    transport.publish(Channel.WEIGHTS, WeightsMessage(incarnation=1, version=400, groups=groups))
+    transport.publish(Channel.WEIGHTS, WeightsMessage(1, 400, groups), 0)
     learner.update()
     assert model.version == 500  # an older version of the same life is ignored
-    transport.publish(Channel.WEIGHTS, WeightsMessage(incarnation=2, version=300, groups=groups))
+    transport.publish(Channel.WEIGHTS, WeightsMessage(2, 300, groups), 0)
     learner.update()
     assert (model.incarnation, model.version) == (2, 300)  # a new life wins, at a lower version
 

@@ -130,6 +130,7 @@ def compute_gradients(
         learner=0,
         incarnation=model.incarnation,
         version=model.version,
+        round=model.version,
         samples=len(batch.reward),
         critic=model.flat["critic"].grad.clone(),
         policy=policy_grad,
@@ -141,10 +142,11 @@ def compute_gradients(
 
 def average_gradients(grads: list[Gradients], samples: list[int]) -> Gradients:
     """The gradients of the mean loss over the union of the batches: each loss is a batch
-    mean, so that is the sample-weighted mean of the batches' gradients (one version only)."""
-    versions = {g.version for g in grads}
-    if len(versions) != 1 or len({g.policy is None for g in grads}) != 1:
-        raise ValueError(f"cannot average gradients of versions {sorted(versions)}")
+    mean, so that is the sample-weighted mean of the batches' gradients (one round only; its
+    shares may come from weights up to `owner.rounds_in_flight - 1` versions apart)."""
+    rounds = {g.round for g in grads}
+    if len(rounds) != 1 or len({g.policy is None for g in grads}) != 1:
+        raise ValueError(f"cannot average gradients of rounds {sorted(rounds)}")
     w = torch.tensor(samples, dtype=torch.float32) / sum(samples)
 
     def mean(tensors: list[torch.Tensor]) -> torch.Tensor:
@@ -161,7 +163,8 @@ def average_gradients(grads: list[Gradients], samples: list[int]) -> Gradients:
     return Gradients(
         learner=grads[0].learner,
         incarnation=grads[0].incarnation,
-        version=grads[0].version,
+        version=min(g.version for g in grads),
+        round=grads[0].round,
         samples=sum(samples),
         critic=mean([g.critic for g in grads]),
         policy=mean([g.policy for g in grads]) if with_policy else None,

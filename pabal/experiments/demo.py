@@ -38,6 +38,7 @@ import pabal.env
 from pabal.env import SumoError
 from pabal.env.render import EGO_COLOR
 from pabal.experiments.policy_file import PolicyFile, PolicyFileError, read_policy
+from pabal.experiments.trials import PolicyDriver
 from pabal.shield import ACTION_HIGH, ACTION_LOW, BicycleParams, SafetyShield, Status
 
 DENSITIES = ("sparse", "dense")
@@ -45,7 +46,6 @@ DEFAULT_POLICY = Path("policies/dsac-safe.pt")
 DEFAULT_LAM = 0.5
 SNAPSHOTS = 6
 FRAME_EVERY = 10  # steps (1 s) between the rendered frames the snapshots are chosen from
-UNSHIELDED = "unshielded"  # status of a step driven without the shield
 DT = BicycleParams().dt  # s: the env's step
 ACCEL_DEADBAND = 0.05  # m/s²: smaller accelerations count as none when counting sign flips
 # Env settings that the demo decides, whatever the policy was trained with.
@@ -198,14 +198,11 @@ def _drive(env: gym.Env, policy: PolicyFile, shield: SafetyShield | None, seed: 
     frames = [(0.0, env.render())]
     trace: list[StepRecord] = []
     done = False
+    driver = PolicyDriver(policy, shield)
     while not done:
-        proposed = policy.mean_action(obs)
-        if shield is None:
-            applied, status = np.clip(proposed, ACTION_LOW, ACTION_HIGH), UNSHIELDED  # as the env
-        else:
-            result = shield.correct(env.unwrapped.world(), proposed)
-            applied, status = result.action, result.status.value
-        trace.append(_record(info, proposed, applied, status))
+        decision = driver.act(obs, env.unwrapped.world())
+        applied = np.clip(decision.action, ACTION_LOW, ACTION_HIGH)  # as the env does
+        trace.append(_record(info, decision.proposed, applied, decision.status))
         obs, _, terminated, truncated, info = env.step(applied)
         done = terminated or truncated
         if done or len(trace) % FRAME_EVERY == 0:

@@ -19,12 +19,25 @@ from pabal.experiments.policy_file import PolicyFile
 from pabal.shield import SafetyShield, Status
 from pabal.shield.world import World
 
+UNSHIELDED = "unshielded"  # the status of an action no shield saw
+
 
 @dataclass(frozen=True)
 class Decision:
+    """The action a driver applies; for a policy, also what it proposed and what the shield
+    made of it (a `Status` value, or UNSHIELDED)."""
+
     action: np.ndarray
-    intervened: bool = False
-    infeasible: bool = False
+    status: str = UNSHIELDED
+    proposed: np.ndarray | None = None
+
+    @property
+    def intervened(self) -> bool:
+        return self.status not in (UNSHIELDED, Status.UNCHANGED.value)
+
+    @property
+    def infeasible(self) -> bool:
+        return self.status == Status.INFEASIBLE.value
 
 
 class Driver(Protocol):
@@ -34,7 +47,8 @@ class Driver(Protocol):
 
 
 class PolicyDriver:
-    """A trained policy's mean action, through the shield when there is one (Algorithm 1)."""
+    """A trained policy's mean action, through the shield when there is one (Algorithm 1):
+    what Table 3's trials and the demonstrations drive with."""
 
     def __init__(self, policy: PolicyFile, shield: SafetyShield | None) -> None:
         self.policy, self.shield = policy, shield
@@ -45,13 +59,9 @@ class PolicyDriver:
     def act(self, obs: np.ndarray, world: World) -> Decision:
         a_star = self.policy.mean_action(obs)
         if self.shield is None:
-            return Decision(a_star)
+            return Decision(a_star, proposed=a_star)
         result = self.shield.correct(world, a_star)
-        return Decision(
-            result.action,
-            intervened=result.status is not Status.UNCHANGED,
-            infeasible=result.status is Status.INFEASIBLE,
-        )
+        return Decision(result.action, result.status.value, a_star)
 
 
 class BaselineDriver:

@@ -12,6 +12,7 @@ import torch
 from pabal.algo.dsac import DSACModel, compute_gradients
 from pabal.algo.flat import wire_tensor
 from pabal.messages import Batch, BatchReply, BatchRequest, Gradients, WeightsMessage
+from pabal.roles.rounds import RoundPlan
 from pabal.transport.base import Channel, Transport
 
 # How long a learner waits for newer weights before computing on the ones it has again.
@@ -20,6 +21,8 @@ PACE_TIMEOUT_S = 1.0
 
 class LearnerRole:
     """Computes gradients against the newest weights it holds; never changes weights itself.
+    Under sync it computes shares of its group's rounds (`RoundPlan`), under async one
+    gradient per version it receives (`gradients_per_version`).
 
     In one process the learner may share the parameter owner's model: the owner then bumps the
     model's version as it updates, so the learner sees no newer weights to load.
@@ -35,7 +38,7 @@ class LearnerRole:
         batch_size: int,
         seed: int,
         gradients_per_version: int = 1,
-        delay_by_version: bool = False,
+        plan: RoundPlan | None = None,
     ) -> None:
         self.index = index
         self.model = model
@@ -44,10 +47,12 @@ class LearnerRole:
         self.batch_size = batch_size
         self.device = model.log_alpha.device
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
-        self.gradients_per_version = gradients_per_version
-        # sync: every learner computes on every version, so all agree on the policy delay by
-        # the version; async learners see versions skip and count their own gradients instead.
-        self.delay_by_version = delay_by_version
+        self.gradients_per_version = gradients_per_version  # async pacing
+        # sync: the rounds this learner computes shares of (None: async). The policy delay then
+        # counts rounds, which all learners agree on; async learners see versions skip and
+        # count their own gradients instead.
+        self.plan = plan
+        self._next_round = (-1, 0)  # sync: (incarnation, first round not yet sent)
         self._pending: Callable[[], BatchReply | None] | None = None  # the next batch's request
         self._on_version: tuple[tuple[int, int], int] = ((-1, -1), 0)
         self._last_gradient_at = 0.0
@@ -56,7 +61,7 @@ class LearnerRole:
         self.starved = 0
         self.rejected = 0
         self._next_buffer = index % num_buffers
-        self._weights = transport.subscribe(Channel.WEIGHTS)
+        self._weights = transport.subscribe(Channel.WEIGHTS, plan.group_of(index) if plan else 0)
 
     def update(self) -> None:
         received: list[WeightsMessage] = self._weights.drain()
@@ -75,23 +80,44 @@ class LearnerRole:
         self.update()
         if self.model.version < 0:  # never compute on weights of unknown version
             return False
-        weights = (self.model.incarnation, self.model.version)
-        done_on, count = self._on_version
-        count = count if done_on == weights else 0
-        if count >= self.gradients_per_version and not self._pace_expired():
+        round_ = self._sync_round() if self.plan else self._async_round()
+        if round_ is None:
             self.waiting += 1
             return False
         batch = self._fetch()
         if batch is None:
             self.starved += 1
             return False
-        step = None if self.delay_by_version else self.steps
+        step = round_ if self.plan else self.steps
         grads = compute_gradients(self.model, self._to_torch(batch), self.generator, step=step)
-        self.transport.publish(Channel.GRADIENTS, self._message(grads))
-        self._on_version = (weights, count + 1)
+        self.transport.publish(Channel.GRADIENTS, self._message(grads, round_))
+        self._sent(round_)
+        return True
+
+    def _sync_round(self) -> int | None:
+        """This learner's next round, if the weights it holds may compute it; None: wait."""
+        incarnation, after = self._next_round
+        after = after if incarnation == self.model.incarnation else 0
+        round_ = self.plan.next_round(self.index, after, self.model.version)
+        if round_ is None and self._pace_expired():  # resend: a share may have been lost
+            round_ = self.plan.newest_round(self.index, self.model.version)
+        return round_
+
+    def _async_round(self) -> int | None:
+        """The held version, unless this learner sent its gradients on it already."""
+        weights = (self.model.incarnation, self.model.version)
+        done_on, count = self._on_version
+        if done_on == weights and count >= self.gradients_per_version:
+            return None if not self._pace_expired() else self.model.version
+        return self.model.version
+
+    def _sent(self, round_: int) -> None:
+        weights = (self.model.incarnation, self.model.version)
+        done_on, count = self._on_version
+        self._on_version = (weights, count + 1 if done_on == weights else 1)
+        self._next_round = (self.model.incarnation, round_ + 1)
         self._last_gradient_at = time.monotonic()
         self.steps += 1
-        return True
 
     def _fetch(self) -> Batch[np.ndarray] | None:
         """A batch from the buffers in turn (None if none had one of the right shape). The next
@@ -128,6 +154,6 @@ class LearnerRole:
     def _to_torch(self, batch: Batch[np.ndarray]) -> Batch[torch.Tensor]:
         return Batch(*(torch.from_numpy(np.ascontiguousarray(x)).to(self.device) for x in batch))
 
-    def _message(self, grads: Gradients[torch.Tensor]) -> Gradients[np.ndarray]:
+    def _message(self, grads: Gradients[torch.Tensor], round_: int) -> Gradients[np.ndarray]:
         on_host = grads.map(lambda t: t.detach().cpu().numpy())
-        return dataclasses.replace(on_host, learner=self.index)
+        return dataclasses.replace(on_host, learner=self.index, round=round_)

@@ -10,13 +10,15 @@ import numpy as np
 from pabal.algo.dsac import DSACModel, DSACOptimizer, average_gradients
 from pabal.algo.flat import wire_tensor
 from pabal.messages import Gradients, WeightsMessage
+from pabal.roles.rounds import RoundPlan
 from pabal.transport.base import Channel, Transport
 
 # Larger entries would overflow Adam's float32 second moment (g^2 > 3.4e38) and kill those
 # coordinates for good; anything below is left to Adam, which is invariant to gradient scale.
 MAX_ABS_GRADIENT = 1e15
-# sync: a round still missing some learners' shares this long after its first one is applied
-# with the shares it has, so a dead or restarting learner slows training but does not stop it.
+# sync: the current round, still missing some shares this long after it could first be
+# applied, is applied with the shares it has, so a dead or restarting learner slows training but
+# does not stop it.
 ROUND_TIMEOUT_S = 2.0
 
 
@@ -24,9 +26,10 @@ class ParameterOwnerRole:
     """Turns gradients into updates; drops those computed on weights too old to trust.
 
     combine "async": each gradient is one update on arrival, if at most `max_staleness`
-    versions old. combine "sync": each of the `learners` sends one share of a batch computed on
-    the current version; the owner applies their sample-weighted mean as one update when all
-    shares are in (or `ROUND_TIMEOUT_S` after the first), and drops shares of older versions.
+    versions old. combine "sync": update v is the sample-weighted mean of round v's shares
+    (`RoundPlan` says whose, on which weights). Rounds are applied in order, as soon as their
+    shares are in (or `ROUND_TIMEOUT_S` after they could be); shares of rounds already applied
+    are dropped.
     """
 
     def __init__(
@@ -37,6 +40,7 @@ class ParameterOwnerRole:
         *,
         combine: Literal["sync", "async"] = "sync",
         learners: int = 1,
+        plan: RoundPlan | None = None,
         max_staleness: int = 0,
         publish_interval: int = 1,
     ) -> None:
@@ -45,14 +49,18 @@ class ParameterOwnerRole:
         self.transport = transport
         self.combine = combine
         self.learners = learners
-        self.max_staleness = max_staleness if combine == "async" else 0
+        # async: one group, every gradient for the version it was computed on
+        self.plan = plan if combine == "sync" and plan is not None else RoundPlan(learners)
+        self.max_staleness = max_staleness
         self.publish_interval = publish_interval
         self.stale_dropped = 0
         self.rejected = 0
         self.partial_rounds = 0
         self.last_stats: dict[str, float] = {}
-        self._round: dict[int, Gradients[np.ndarray]] = {}  # sync: this version's shares by learner
-        self._round_opened = 0.0
+        # sync: shares by round, then by learner, and when each round's first share came
+        self._rounds: dict[int, dict[int, Gradients[np.ndarray]]] = {}
+        self._first_share_at: dict[int, float] = {}
+        self._current_since = 0.0  # when the current round became current
         self._inbox = transport.subscribe(Channel.GRADIENTS)
 
     @property
@@ -64,36 +72,59 @@ class ParameterOwnerRole:
         messages: list[Gradients[np.ndarray]] = self._inbox.drain()
         for msg in messages:
             self.apply(msg)
-        if self._round and time.monotonic() - self._round_opened > ROUND_TIMEOUT_S:
+        if self._rounds and time.monotonic() - self._round_clock() > ROUND_TIMEOUT_S:
             self.partial_rounds += 1
-            self._close_round()
+            if self.version in self._rounds:
+                self._close_round(self.version)
+            else:
+                self._skip_round()
+            self._close_complete_rounds()
         return bool(messages)
 
     def apply(self, msg: Gradients[np.ndarray]) -> bool:
-        """Accept a gradient (into an update or the current round); False if dropped."""
+        """Accept a gradient (into an update or a pending round); False if dropped."""
         if not self._fits(msg):
             self.rejected += 1
             return False
-        stale = self.version - msg.version > self.max_staleness
+        if self.combine == "async":
+            stale = self.version - msg.version > self.max_staleness
+        else:
+            stale = msg.round < self.version  # that round has been applied
         if stale or msg.incarnation != self.model.incarnation:
             self.stale_dropped += 1
             return False
         if self.combine == "async":
             self._update([msg])
             return True
-        if self._round and _has_policy(msg) != _has_policy(next(iter(self._round.values()))):
+        shares = self._rounds.setdefault(msg.round, {})
+        if shares and _has_policy(msg) != _has_policy(next(iter(shares.values()))):
             self.rejected += 1  # learners disagree on the policy delay: not one update
             return False
-        if not self._round:
-            self._round_opened = time.monotonic()
-        self._round[msg.learner] = msg  # a learner's repeat for the version replaces its share
-        if len(self._round) >= self.learners:
-            self._close_round()
+        self._first_share_at.setdefault(msg.round, time.monotonic())
+        shares[msg.learner] = msg  # a learner's repeat for the round replaces its share
+        self._close_complete_rounds()
         return True
 
-    def _close_round(self) -> None:
-        shares, self._round = list(self._round.values()), {}
-        self._update(shares)
+    def _close_complete_rounds(self) -> None:
+        while len(self._rounds.get(self.version, ())) >= len(self.plan.members(self.version)):
+            self._close_round(self.version)
+
+    def _round_clock(self) -> float:
+        """The timeout runs from when the current round could first be applied: it is current
+        and some share of a pending round is in (a whole group may be gone)."""
+        return max(self._current_since, min(self._first_share_at.values()))
+
+    def _close_round(self, round_: int) -> None:
+        del self._first_share_at[round_]
+        self._update(list(self._rounds.pop(round_).values()))
+        self._current_since = time.monotonic()
+
+    def _skip_round(self) -> None:
+        """No share of the current round came while later rounds' did (its whole group is gone):
+        publish the same weights as the next version, so the other groups go on."""
+        self.model.version += 1
+        self._current_since = time.monotonic()
+        self.publish()
 
     def _update(self, messages: list[Gradients[np.ndarray]]) -> None:
         device = self.model.log_alpha.device
@@ -104,7 +135,7 @@ class ParameterOwnerRole:
         self.optimizer.apply(combined)
         self.last_stats = {**self.last_stats, **combined.stats}  # policy stats come every delay
         if self.version % self.publish_interval == 0:
-            self.publish()
+            self.publish(groups=[self.plan.enabled_by(self.version)])
 
     def _fits(self, msg: Gradients[np.ndarray]) -> bool:
         """Sizes match the model, values are finite, and the version is not from the future."""
@@ -121,12 +152,21 @@ class ParameterOwnerRole:
                 return False
         if msg.version < 0 or msg.samples < 1 or not 0 <= msg.learner < self.learners:
             return False
+        if not self.plan.may_compute(msg.learner, msg.round, msg.version):
+            return False  # not this learner's round, or weights too old for it
         return msg.incarnation != self.model.incarnation or msg.version <= self.version
 
-    def publish(self) -> None:
-        """Broadcast the current weights (all groups to learners, the policy to actors)."""
-        if self.transport.wanted(Channel.WEIGHTS):
-            self.transport.publish(Channel.WEIGHTS, self.get_variables(DSACModel.GROUPS))
+    def publish(self, groups: list[int] | None = None) -> None:
+        """Send the current weights to learner `groups` (default: every group) and the policy
+        to the actors."""
+        wanted = [
+            g
+            for g in (range(self.plan.groups) if groups is None else groups)
+            if self.transport.wanted(Channel.WEIGHTS, g)
+        ]
+        weights = self.get_variables(DSACModel.GROUPS) if wanted else None
+        for group in wanted:
+            self.transport.publish(Channel.WEIGHTS, weights, group)
         if self.transport.wanted(Channel.POLICY):
             self.transport.publish(Channel.POLICY, self.get_variables(("policy",)))
 

@@ -35,10 +35,10 @@ class Driver(Protocol):
 class ActorDriver:
     """An env and a policy copy; pauses while every buffer says learners are behind."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: Transport, restarts: int):
+    def __init__(self, cfg: TrainConfig, index: int, transport: Transport, restarted: bool = False):
         env = builder.make_env(cfg.env)
         self.role = builder.build_actor(cfg, index, env, transport, cfg.topology.buffers)
-        if restarts:  # a restarted actor acts on the policy at once
+        if restarted:  # a restarted actor acts on the policy at once
             self.role.warmup_steps = 0
         self._flow = transport.subscribe(Channel.FLOW)
         self._accepting: dict[int, bool] = {}
@@ -77,7 +77,7 @@ class ActorDriver:
 class BufferDriver:
     """A replay shard; the worker loop's `pump` answers the learners' batch requests."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: Transport, restarts: int):
+    def __init__(self, cfg: TrainConfig, index: int, transport: Transport):
         env = builder.make_env(cfg.env)
         self.role = builder.build_buffer(cfg, index, env, transport, cfg.topology.buffers)
         env.close()
@@ -120,7 +120,7 @@ class BufferDriver:
 class LearnerDriver:
     """Its own copy of the model, loaded from the owner's broadcasts."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: Transport, restarts: int):
+    def __init__(self, cfg: TrainConfig, index: int, transport: Transport):
         env = builder.make_env(cfg.env)
         device = builder.resolve_device(cfg.run.device)
         model = builder.build_model(cfg, env, device)
@@ -149,7 +149,7 @@ class LearnerDriver:
 class OwnerDriver:
     """Applies gradients, broadcasts weights, and checkpoints (resuming from the last one)."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: Transport, restarts: int):
+    def __init__(self, cfg: TrainConfig, index: int, transport: Transport):
         self.cfg = cfg
         env = builder.make_env(cfg.env)
         device = builder.resolve_device(cfg.run.device)
@@ -226,7 +226,7 @@ class OwnerDriver:
 class EvaluatorDriver:
     """Evaluates the newest policy each time the owner's version crosses the interval."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: Transport, restarts: int):
+    def __init__(self, cfg: TrainConfig, index: int, transport: Transport):
         self.cfg = cfg
         self.env = builder.make_env(cfg.env, for_eval=True)
         self.role = builder.build_evaluator(cfg, self.env, transport)
@@ -264,4 +264,6 @@ DRIVERS: dict[str, type] = {
 
 def make_driver(cfg: TrainConfig, role: str, index: int, transport: Transport, restarts: int):
     torch.set_num_threads(cfg.run.threads)
-    return DRIVERS[role](cfg, index, transport, restarts)
+    if role == "actor":  # the one role whose start depends on its past lives
+        return ActorDriver(cfg, index, transport, restarted=restarts > 0)
+    return DRIVERS[role](cfg, index, transport)

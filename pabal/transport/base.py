@@ -32,8 +32,9 @@ class Transport(Protocol):
     def publish(self, channel: Channel, message: Any, index: int | None = None) -> None:
         """Send without blocking; a full queue drops and counts."""
 
-    def wanted(self, channel: Channel) -> bool:
-        """Whether anyone subscribes to `channel`, so producers can skip building a message."""
+    def wanted(self, channel: Channel, index: int | None = None) -> bool:
+        """Whether anyone subscribes to `channel` (addressed to `index`), so producers can skip
+        building a message."""
 
     def serve(self, channel: Channel, index: int, handler: Callable[[Any], Any]) -> None:
         """Answer requests on `channel` addressed to `index` with `handler(request)`."""

@@ -34,7 +34,7 @@ class ChannelSpec:
     route: str  # sender -> receivers, for people
     message: type  # what receivers decode against; anything else is rejected
     reply: type | None = None  # a request answered with this (query), not pub/sub
-    addressed: bool = False  # one key per receiving instance (buffer i), not a broadcast
+    addressed: bool = False  # one key per receiving instance (buffer i, group g), not a broadcast
     keep_last: int | None = None  # only the newest n matter: older ones are superseded
     droppable: bool = False  # may be dropped under congestion; otherwise publishers block
 
@@ -45,9 +45,12 @@ CHANNELS: dict[Channel, ChannelSpec] = {
         "learner -> buffer i", messages.BatchRequest, reply=messages.BatchReply, addressed=True
     ),
     Channel.GRADIENTS: ChannelSpec("learners -> parameter owner", messages.Gradients),
+    # Addressed to a learner group (pabal/roles/rounds.py): a sync version goes to the group
+    # it lets compute a new round, so each learner decodes only the versions it computes on.
     Channel.WEIGHTS: ChannelSpec(
-        "parameter owner -> learners (every group)",
+        "parameter owner -> learner group g (all weight groups)",
         messages.WeightsMessage,
+        addressed=True,
         keep_last=1,
         droppable=True,
     ),

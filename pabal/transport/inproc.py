@@ -46,8 +46,8 @@ class InProcTransport:
         for sub in self._subs.get((channel, index), ()):
             sub.put(message)
 
-    def wanted(self, channel: Channel) -> bool:
-        return any(c is channel and subs for (c, _), subs in self._subs.items())
+    def wanted(self, channel: Channel, index: int | None = None) -> bool:
+        return bool(self._subs.get((channel, index)))
 
     def serve(self, channel: Channel, index: int, handler: Callable[[Any], Any]) -> None:
         self._handlers[(channel, index)] = handler

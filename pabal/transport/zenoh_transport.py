@@ -193,8 +193,8 @@ class ZenohTransport:
         elif key_expr in self._matched:
             self._counts[f"unrouted/{channel.value}"] += 1
 
-    def wanted(self, channel: Channel) -> bool:
-        publisher = self._publisher(keys.key(self.run, channel), channel)
+    def wanted(self, channel: Channel, index: int | None = None) -> bool:
+        publisher = self._publisher(keys.key(self.run, channel, index), channel)
         return bool(publisher.matching_status.matching)
 
     def _publisher(self, key_expr: str, channel: Channel) -> zenoh.Publisher:

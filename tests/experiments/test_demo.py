@@ -16,7 +16,6 @@ from pabal.experiments import demo
 from pabal.experiments.demo import (
     DEFAULT_LAM,
     DEFAULT_POLICY,
-    UNSHIELDED,
     DemoResult,
     StepRecord,
     _env_kwargs,
@@ -26,6 +25,7 @@ from pabal.experiments.demo import (
     run_demo,
 )
 from pabal.experiments.policy_file import read_policy, save_policy
+from pabal.experiments.trials import UNSHIELDED
 from pabal.shield import (
     ACTION_HIGH,
     ACTION_LOW,

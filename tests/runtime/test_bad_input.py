@@ -67,7 +67,7 @@ HEARD_BY: dict[str, tuple[Channel, list[Proc]]] = {
     keys.key(RUN, Channel.TRANSITIONS, 0): (Channel.TRANSITIONS, [("buffer", 0)]),
     BATCH_KEY: (Channel.BATCH, [("buffer", 0)]),
     keys.key(RUN, Channel.GRADIENTS): (Channel.GRADIENTS, [("owner", 0)]),
-    keys.key(RUN, Channel.WEIGHTS): (Channel.WEIGHTS, [("learner", 0)]),
+    keys.key(RUN, Channel.WEIGHTS, 0): (Channel.WEIGHTS, [("learner", 0)]),
     keys.key(RUN, Channel.POLICY): (Channel.POLICY, [("actor", 0), ("evaluator", 0)]),
     keys.key(RUN, Channel.EPISODES): (Channel.EPISODES, [LAUNCHER]),
     keys.key(RUN, Channel.EVAL): (Channel.EVAL, [LAUNCHER]),
@@ -87,7 +87,7 @@ def chunk(n: int, obs_dim: int = 3, rewards: int | None = None) -> TransitionChu
 def gradient(critic: int, policy: int | None = None) -> Gradients:
     ones = np.ones(max(critic, policy or 0), np.float32)
     head = None if policy is None else ones[:policy]
-    return Gradients(0, 0, 0, 256, ones[:critic], head, None, ones[:1], {"loss": 1.0})
+    return Gradients(0, 0, 0, 0, 256, ones[:critic], head, None, ones[:1], {"loss": 1.0})
 
 
 # A well-formed message per channel: what each kind of damage starts from.

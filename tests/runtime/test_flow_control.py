@@ -10,9 +10,9 @@ from pabal.transport.inproc import InProcTransport
 def test_an_actor_waits_for_a_buffer_then_pauses_while_none_accepts(tiny, monkeypatch):
     cfg = tiny(topology={"actors": 1, "buffers": 1, "learners": 1})
     transport = InProcTransport()
-    actor = ActorDriver(cfg, 0, transport, restarts=0)
+    actor = ActorDriver(cfg, 0, transport)
     assert not actor.step() and actor.paused == 1  # no buffer has spoken: it may not listen
-    buffer = BufferDriver(cfg, 0, transport, restarts=0)
+    buffer = BufferDriver(cfg, 0, transport)
     buffer.step()  # first step: says it accepts
     assert actor.step() and actor.role.env_steps == 1
     monkeypatch.setattr(buffer.role, "accepts_inserts", lambda: False)
@@ -26,11 +26,11 @@ def test_an_actor_waits_for_a_buffer_then_pauses_while_none_accepts(tiny, monkey
 def test_a_buffer_repeats_its_state_for_actors_that_start_late(tiny, monkeypatch):
     cfg = tiny(topology={"actors": 1, "buffers": 1, "learners": 1})
     transport = InProcTransport()
-    buffer = BufferDriver(cfg, 0, transport, restarts=0)
+    buffer = BufferDriver(cfg, 0, transport)
     clock = [0.0]
     monkeypatch.setattr(drivers.time, "monotonic", lambda: clock[0])
     buffer.step()
-    late = ActorDriver(cfg, 0, transport, restarts=0)
+    late = ActorDriver(cfg, 0, transport)
     buffer.step()  # no change, not yet due: nothing sent
     assert not late.step()
     clock[0] += drivers.FLOW_INTERVAL_S + 0.01

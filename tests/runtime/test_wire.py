@@ -44,11 +44,12 @@ def chunk(n: int = 3) -> TransitionChunk:
 EXAMPLES = [
     chunk(),
     FlowMessage(3, False),
-    Gradients(0, 0, 7, 64, np.ones(5, np.float32), None, None, np.zeros(1, np.float32), {"a": 1.0}),
+    Gradients(0, 0, 7, 7, 64, np.ones(5), None, None, np.zeros(1, np.float32), {"a": 1.0}),
     Gradients(
         2,
         0,
         8,
+        9,
         43,
         np.ones(5, np.float32),
         np.ones(3, np.float32),
