@@ -162,8 +162,15 @@ class OwnerConfig(Strict):
         them); the other combine's keys stay null."""
         if not isinstance(data, dict):
             return data
-        own = COMBINE_KEYS.get(data.get("combine", "sync"), {})  # a bad combine fails later
-        return {**data, **{k: v for k, v in own.items() if data.get(k) is None}}
+        combine = data.get("combine", "sync")
+        own = COMBINE_KEYS.get(combine, {})  # a bad combine fails later
+        data = {**data, **{k: v for k, v in own.items() if data.get(k) is None}}
+        # Configs resolved before the combines had keys of their own carry the other's at its
+        # default (max_staleness: 32 under sync); drop those so such runs still resume.
+        for other, keys in COMBINE_KEYS.items():
+            if other != combine:
+                data = {k: v for k, v in data.items() if k not in keys or v != keys[k]}
+        return data
 
     @model_validator(mode="after")
     def _keys_of_the_other_combine_are_unset(self) -> OwnerConfig:

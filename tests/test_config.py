@@ -161,3 +161,9 @@ def test_batch_shares_sum_to_the_batch_and_differ_by_at_most_one(batch, learners
     shares = batch_shares(batch, learners)
     assert sum(shares) == batch and len(shares) == learners
     assert max(shares) - min(shares) <= 1 and min(shares) >= 1
+
+
+def test_a_config_resolved_before_the_combines_split_still_loads():
+    """Saved run configs carry max_staleness: 32 under sync; --resume must read them."""
+    cfg = load_config(None, ["mode=cluster", "owner.combine=sync", "owner.max_staleness=32"])
+    assert cfg.owner.max_staleness is None and cfg.owner.rounds_in_flight == 2
