@@ -27,7 +27,7 @@ import zenoh
 from rich.console import Console
 from rich.table import Table
 
-from pabal.config import validate_config
+from pabal.config import placement, processes, validate_config
 from pabal.messages import Gradients, TransitionChunk, WeightsMessage
 from pabal.rundir import RunDir
 from pabal.single import SingleProcessTrainer
@@ -154,9 +154,10 @@ def scaling(seconds: float) -> None:
         table.add_column(col, justify="right")
     for n, buffers in ((1, 1), (2, 2), (4, 4), (6, 4)):
         steps, updates = cluster_rates(n, buffers, n, seconds, ratio=False)
-        table.add_row(
-            str(n), str(buffers), str(n), str(2 * n + buffers + 2), f"{steps:.1f}", f"{updates:.1f}"
-        )
+        cfg = validate_config(base_config(Path("."), n, buffers, n, 0))
+        count = sum(len(processes(placed)) for placed in placement(cfg).values())
+        row = [str(n), str(buffers), str(n), str(count), f"{steps:.1f}", f"{updates:.1f}"]
+        table.add_row(*row)
     console.print(table)
 
 

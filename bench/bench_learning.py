@@ -34,9 +34,10 @@ LOCKSTEP = ["owner.combine=sync", "owner.rounds_in_flight=1"]
 MODES = {  # name -> --set overrides
     "single": ["mode=single"],
     "1/1/1": [*ONE, "owner.combine=sync"],
+    "1/1/2": [*ONE, "topology.learners=2", "owner.combine=sync"],  # a learner per core
     "6/4/6": [*DEFAULT, "owner.combine=sync"],
-    "1/1/1-lockstep": [*ONE, *LOCKSTEP],
     "6/4/6-lockstep": [*DEFAULT, *LOCKSTEP, "owner.learners_per_round=6"],
+    "6/4/6-4-in-flight": [*DEFAULT, "owner.combine=sync", "owner.rounds_in_flight=4"],
     "6/4/6-async": [*DEFAULT, "owner.combine=async"],
 }
 
@@ -90,9 +91,14 @@ def fmt(values: list[float]) -> str:
     return f"{statistics.fmean(values):.0f} ({sd:.0f})"
 
 
-def report(runs: dict[str, list[Path]]) -> None:
+def report(runs: dict[str, list[Path]], interval: int) -> None:
+    # A cluster's evaluator starts on the first version past each interval: 1,000 and 1,002
+    # are the same evaluation point.
     curves = {
-        m: [{p.updates: p.score for p in eval_points(read_rows(r))} for r in rs]
+        m: [
+            {p.updates // interval * interval: p.score for p in eval_points(read_rows(r))}
+            for r in rs
+        ]
         for m, rs in runs.items()
     }
     points = sorted({u for per in curves.values() for c in per for u in c})
@@ -137,7 +143,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/bench-learning"))
     args = parser.parse_args()
     runs = {m: [train(args.config, args.out, m, s, args) for s in args.seeds] for m in args.modes}
-    report(runs)
+    report(runs, args.eval_interval)
 
 
 if __name__ == "__main__":

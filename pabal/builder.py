@@ -147,6 +147,7 @@ def build_learner(
     transport: Transport,
     num_buffers: int,
     num_learners: int,
+    shares_model: bool = False,
 ) -> LearnerRole:
     plan = round_plan(cfg, num_learners)
     batch_size = cfg.algo.batch_size
@@ -162,6 +163,7 @@ def build_learner(
         gradients_per_version=cfg.learner.gradients_per_version,
         plan=plan,
         seed=cfg.run.seed + 3000 * (index + 1),
+        shares_model=shares_model,
     )
 
 

@@ -423,6 +423,24 @@ def placement(cfg: TrainConfig) -> dict[str, list[tuple[str, int]]]:
     return plan
 
 
+# The role instance that runs inside the parameter owner's process when placed on its node.
+OWNERS_LEARNER = ("learner", 0)
+
+
+def processes(placed: list[tuple[str, int]]) -> list[list[tuple[str, int]]]:
+    """A node's roles grouped into processes, each led by its first role: one process each,
+    except that learner 0 runs in the owner's process when the node runs both. It then computes on
+    the owner's model: its gradients and the weights it computes on never cross a process."""
+    groups = [[proc] for proc in placed if proc != OWNERS_LEARNER]
+    owner = next((g for g in groups if g[0] == ("owner", 0)), None)
+    if OWNERS_LEARNER in placed:
+        if owner is None:
+            groups.insert(placed.index(OWNERS_LEARNER), [OWNERS_LEARNER])
+        else:
+            owner.append(OWNERS_LEARNER)
+    return groups
+
+
 def _expand(spec: str, counts: dict[str, int]) -> list[tuple[str, int]]:
     match = ROLE_SPEC.match(spec)
     assert match is not None  # checked by NodeConfig

@@ -56,7 +56,7 @@ class SingleProcessTrainer:
         self.model = builder.build_model(cfg, env, device)
         self.owner = builder.build_owner(cfg, self.model, self.transport, num_learners=1)
         self.learner = builder.build_learner(
-            cfg, 0, self.model, self.transport, num_buffers=1, num_learners=1
+            cfg, 0, self.model, self.transport, num_buffers=1, num_learners=1, shares_model=True
         )
         self.buffer = builder.build_buffer(cfg, 0, env, self.transport, num_buffers=1)
         self.actor = builder.build_actor(cfg, 0, env, self.transport, num_buffers=1)

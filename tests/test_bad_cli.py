@@ -127,3 +127,12 @@ def test_env_with_discrete_actions(tmp_path, capsys):
 def test_resume_without_a_run(tmp_path, capsys):
     code, err = run_cli(tmp_path, capsys, f"run: {{dir: {tmp_path}}}\n", "--resume")
     assert code == 2 and "nothing to resume" in err[0]
+
+
+@pytest.mark.parametrize("spec", ["learner", "mentor:0", "learner:x"])
+def test_worker_refuses_a_bad_hosted_role(spec, capsys):
+    from pabal.runtime import worker
+
+    with pytest.raises(SystemExit) as exc:
+        worker.main(["--config", "c.yaml", "--role", "owner", "--also", spec])
+    assert exc.value.code == 2 and "expected ROLE:INDEX" in capsys.readouterr().err

@@ -9,7 +9,14 @@ from pathlib import Path
 import pytest
 
 from pabal.cli.launch import main
-from pabal.config import ConfigError, TrainConfig, batch_shares, dump_config, load_config
+from pabal.config import (
+    ConfigError,
+    TrainConfig,
+    batch_shares,
+    dump_config,
+    load_config,
+    processes,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -167,3 +174,21 @@ def test_a_config_resolved_before_the_combines_split_still_loads():
     """Saved run configs carry max_staleness: 32 under sync; --resume must read them."""
     cfg = load_config(None, ["mode=cluster", "owner.combine=sync", "owner.max_staleness=32"])
     assert cfg.owner.max_staleness is None and cfg.owner.rounds_in_flight == 2
+
+
+@pytest.mark.parametrize(
+    ("placed", "expected"),
+    [
+        (  # learner 0 joins the owner's process
+            [("owner", 0), ("buffer", 0), ("learner", 0), ("learner", 1)],
+            [[("owner", 0), ("learner", 0)], [("buffer", 0)], [("learner", 1)]],
+        ),
+        (  # another node's learner 0 runs alone, where it was placed
+            [("buffer", 0), ("learner", 0), ("learner", 1)],
+            [[("buffer", 0)], [("learner", 0)], [("learner", 1)]],
+        ),
+        ([("owner", 0), ("actor", 0)], [[("owner", 0)], [("actor", 0)]]),
+    ],
+)
+def test_processes_host_learner_0_beside_the_owner_on_its_node(placed, expected):
+    assert processes(placed) == expected

@@ -118,6 +118,26 @@ def test_weights_are_broadcast_every_publish_interval():
     assert all(w.incarnation == 7 for w in got)
 
 
+def test_the_policy_goes_to_actors_at_most_every_policy_interval(monkeypatch):
+    role, transport = owner()
+    role.policy_interval_s = 0.05
+    clock = [100.0]
+    monkeypatch.setattr(parameter_owner.time, "monotonic", lambda: clock[0])
+    policy, weights = transport.subscribe(Channel.POLICY), transport.subscribe(Channel.WEIGHTS, 0)
+    sent: list[int] = []
+    versions: list[int] = []
+    for _ in range(10):  # an update every 20 ms
+        role.apply(gradient(role))
+        sent += [p.version for p in policy.drain()]
+        versions += [w.version for w in weights.drain()]
+        clock[0] += 0.02
+    assert sent == [1, 4, 7, 10]
+    assert versions == list(range(1, 11))  # learners still get every version
+    clock[0] += 0.01
+    role.publish()  # a full republish (start-up, a quiet owner) always includes it
+    assert [p.version for p in policy.drain()] == [10]
+
+
 def share(
     role: ParameterOwnerRole, learner: int, value: float, samples: int = 10, **where
 ) -> Gradients:

@@ -24,8 +24,8 @@ class LearnerRole:
     Under sync it computes shares of its group's rounds (`RoundPlan`), under async one
     gradient per version it receives (`gradients_per_version`).
 
-    In one process the learner may share the parameter owner's model: the owner then bumps the
-    model's version as it updates, so the learner sees no newer weights to load.
+    A learner in the parameter owner's process (`shares_model`) computes on the owner's model,
+    which the owner updates in place: it loads no weights and receives none.
     """
 
     def __init__(
@@ -39,6 +39,7 @@ class LearnerRole:
         seed: int,
         gradients_per_version: int = 1,
         plan: RoundPlan | None = None,
+        shares_model: bool = False,
     ) -> None:
         self.index = index
         self.model = model
@@ -61,9 +62,12 @@ class LearnerRole:
         self.starved = 0
         self.rejected = 0
         self._next_buffer = index % num_buffers
-        self._weights = transport.subscribe(Channel.WEIGHTS, plan.group_of(index) if plan else 0)
+        group = plan.group_of(index) if plan else 0
+        self._weights = None if shares_model else transport.subscribe(Channel.WEIGHTS, group)
 
     def update(self) -> None:
+        if self._weights is None:
+            return
         received: list[WeightsMessage] = self._weights.drain()
         if not received:
             return

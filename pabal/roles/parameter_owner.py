@@ -43,6 +43,7 @@ class ParameterOwnerRole:
         plan: RoundPlan | None = None,
         max_staleness: int = 0,
         publish_interval: int = 1,
+        policy_interval_s: float = 0.0,
     ) -> None:
         self.model = model
         self.optimizer = optimizer
@@ -53,6 +54,9 @@ class ParameterOwnerRole:
         self.plan = plan if combine == "sync" and plan is not None else RoundPlan(learners)
         self.max_staleness = max_staleness
         self.publish_interval = publish_interval
+        # The actors' and evaluator's copy is sent at most this often (0: every version).
+        self.policy_interval_s = policy_interval_s
+        self._policy_sent_at = -float("inf")
         self.stale_dropped = 0
         self.rejected = 0
         self.partial_rounds = 0
@@ -157,8 +161,8 @@ class ParameterOwnerRole:
         return msg.incarnation != self.model.incarnation or msg.version <= self.version
 
     def publish(self, groups: list[int] | None = None) -> None:
-        """Send the current weights to learner `groups` (default: every group) and the policy
-        to the actors."""
+        """Send the current weights to learner `groups` (default: every group, and the policy
+        whenever it is sent) and the policy to the actors, if `policy_interval_s` has passed."""
         wanted = [
             g
             for g in (range(self.plan.groups) if groups is None else groups)
@@ -167,8 +171,14 @@ class ParameterOwnerRole:
         weights = self.get_variables(DSACModel.GROUPS) if wanted else None
         for group in wanted:
             self.transport.publish(Channel.WEIGHTS, weights, group)
+        if groups is None or time.monotonic() - self._policy_sent_at >= self.policy_interval_s:
+            self.publish_policy()
+
+    def publish_policy(self) -> None:
+        """Send the current policy to the actors and the evaluator now."""
         if self.transport.wanted(Channel.POLICY):
             self.transport.publish(Channel.POLICY, self.get_variables(("policy",)))
+            self._policy_sent_at = time.monotonic()
 
     def get_variables(self, groups: tuple[str, ...]) -> WeightsMessage:
         """A copy of the requested weight groups at the current version."""

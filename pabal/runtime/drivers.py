@@ -13,6 +13,7 @@ from typing import Protocol
 import torch
 
 from pabal import builder, metrics
+from pabal.algo.dsac import DSACModel
 from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
 from pabal.config import TrainConfig
 from pabal.messages import FlowMessage
@@ -20,6 +21,9 @@ from pabal.transport.base import Channel, Transport
 
 # Weights are broadcast again after this long without an update.
 REPUBLISH_S = 0.5
+# Actors and the evaluator get the policy at most this often: each copy costs every one of them
+# a decode, and a few updates' lag changes nothing an actor does (single mode sends every one).
+POLICY_INTERVAL_S = 0.05
 # A buffer repeats its flow state this often (actors that start late or missed one hear it).
 FLOW_INTERVAL_S = 0.5
 
@@ -118,16 +122,31 @@ class BufferDriver:
 
 
 class LearnerDriver:
-    """Its own copy of the model, loaded from the owner's broadcasts."""
+    """Its own copy of the model, loaded from the owner's broadcasts, or in the owner's process
+    the owner's model itself."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: Transport):
-        env = builder.make_env(cfg.env)
-        device = builder.resolve_device(cfg.run.device)
-        model = builder.build_model(cfg, env, device)
-        env.close()
-        model.version = -1  # unknown until the owner's weights arrive
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        index: int,
+        transport: Transport,
+        owner_model: DSACModel | None = None,
+    ):
+        if owner_model is None:
+            env = builder.make_env(cfg.env)
+            model = builder.build_model(cfg, env, builder.resolve_device(cfg.run.device))
+            env.close()
+            model.version = -1  # unknown until the owner's weights arrive
         t = cfg.topology
-        self.role = builder.build_learner(cfg, index, model, transport, t.buffers, t.learners)
+        self.role = builder.build_learner(
+            cfg,
+            index,
+            owner_model or model,
+            transport,
+            t.buffers,
+            t.learners,
+            shares_model=owner_model is not None,
+        )
 
     def step(self) -> bool:
         return self.role.step()
@@ -156,6 +175,7 @@ class OwnerDriver:
         self.model = builder.build_model(cfg, env, device)
         env.close()
         self.role = builder.build_owner(cfg, self.model, transport, cfg.topology.learners)
+        self.role.policy_interval_s = POLICY_INTERVAL_S
         # Each life of the owner gets a larger incarnation than the last (see WeightsMessage).
         self.model.incarnation = time.time_ns() // 1000
         self.directory = Path(cfg.run.dir) / cfg.run.name / "checkpoints"
@@ -164,6 +184,8 @@ class OwnerDriver:
         self._last_checkpoint = self.role.version
         self._published_version = self.role.version
         self._published_at = time.monotonic()
+        self._last_point = self.role.version // cfg.eval.interval_updates
+        self._final_sent = False
         self.role.publish()
 
     def _restore(self) -> int:
@@ -177,11 +199,22 @@ class OwnerDriver:
 
     def step(self) -> bool:
         did = self.role.step()
+        self._policy_for_evaluation()
         interval = self.cfg.run.checkpoint_interval_updates
         if self.role.version - self._last_checkpoint >= interval:
             self.checkpoint()
         self._republish_when_quiet()
         return did
+
+    def _policy_for_evaluation(self) -> None:
+        """The policy of each evaluation point and of the budget goes out at once: the
+        evaluator then scores that version, and the last one before the run stops."""
+        version = self.role.version
+        point = version // self.cfg.eval.interval_updates
+        final = version >= self.cfg.budget.updates
+        if point != self._last_point or (final and not self._final_sent):
+            self.role.publish_policy()
+            self._last_point, self._final_sent = point, final
 
     def _republish_when_quiet(self) -> None:
         """With no updates for a while (no learner yet, or all restarting), repeat the weights
@@ -250,6 +283,9 @@ class EvaluatorDriver:
         return {"weight_version": r.version, "evaluations": r.evaluations, "rejected": r.rejected}
 
     def finish(self) -> None:
+        """Score a policy that crossed an evaluation point (the budget's, typically) before the
+        stop came: the run's last evaluation is not lost."""
+        self.step()
         self.env.close()
 
 
@@ -267,3 +303,19 @@ def make_driver(cfg: TrainConfig, role: str, index: int, transport: Transport, r
     if role == "actor":  # the one role whose start depends on its past lives
         return ActorDriver(cfg, index, transport, restarted=restarts > 0)
     return DRIVERS[role](cfg, index, transport)
+
+
+def host(
+    cfg: TrainConfig, procs: list[tuple[str, int]], transport: Transport, restarts: int
+) -> list[Driver]:
+    """The drivers of one process (`pabal.config.processes`), in the order they step: a learner
+    beside the parameter owner computes on the owner's model."""
+    drivers: list[Driver] = []
+    owner: OwnerDriver | None = None
+    for role, index in procs:
+        if role == "learner" and owner is not None:
+            drivers.append(LearnerDriver(cfg, index, transport, owner_model=owner.model))
+            continue
+        drivers.append(make_driver(cfg, role, index, transport, restarts))
+        owner = drivers[-1] if role == "owner" else owner
+    return drivers

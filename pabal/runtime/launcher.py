@@ -15,7 +15,7 @@ from pathlib import Path
 import zenoh
 
 from pabal import metrics
-from pabal.config import ConfigError, TrainConfig, placement
+from pabal.config import ConfigError, TrainConfig, placement, processes
 from pabal.messages import Control, EpisodeMessage, EvalMessage, Heartbeat
 from pabal.progress import TrainingProgress
 from pabal.roles.evaluator import record_evaluation
@@ -27,6 +27,10 @@ from pabal.transport import keys
 from pabal.transport.base import Channel
 
 POLL_S = 0.1
+# Stopped after the others, in this order: the evaluator scores a policy that crossed an
+# evaluation point and the owner writes its final checkpoint while the router still carries the
+# evaluation to the launcher.
+STOP_LATER = (("evaluator:0", "owner:0"), ("router",))
 EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 
@@ -36,11 +40,12 @@ def describe_plan(cfg: TrainConfig, config_path: Path) -> str:
         f"run {cfg.run.name}: Zenoh router on node {cfg.cluster.leader} listening on "
         f"{', '.join(cfg.cluster.listen)}; processes connect to {', '.join(cfg.cluster.endpoints)}"
     ]
-    for node, procs in placement(cfg).items():
-        lines.append(f"node {node}: {len(procs)} processes")
-        for role, index in procs:
-            argv = worker_argv(config_path, role, index)
-            lines.append(f"  {role}:{index}  {' '.join(argv[1:])}")
+    for node, placed in placement(cfg).items():
+        groups = processes(placed)
+        lines.append(f"node {node}: {len(groups)} processes")
+        for procs in groups:
+            argv = worker_argv(config_path, procs)
+            lines.append(f"  {process_name(procs)}  {' '.join(argv[1:])}")
     return "\n".join(lines)
 
 
@@ -63,10 +68,16 @@ def check_listen_free(cfg: TrainConfig) -> None:
                 ) from None
 
 
-def worker_argv(config_path: Path, role: str, index: int) -> list[str]:
-    return python_module(
-        "pabal.runtime.worker", "--config", str(config_path), "--role", role, "--index", str(index)
-    )
+def worker_argv(config_path: Path, procs: list[tuple[str, int]]) -> list[str]:
+    """The worker command for one process: its first role, then any it also hosts."""
+    (role, index), also = procs[0], [f"{r}:{i}" for r, i in procs[1:]]
+    args = ["--config", str(config_path), "--role", role, "--index", str(index)]
+    return python_module("pabal.runtime.worker", *args, *[a for p in also for a in ("--also", p)])
+
+
+def process_name(procs: list[tuple[str, int]]) -> str:
+    """A process is named after its first role (the owner's, when it hosts learner 0)."""
+    return f"{procs[0][0]}:{procs[0][1]}"
 
 
 class Recorder:
@@ -149,9 +160,10 @@ class Launcher:
         if self.leader:
             argv = python_module("pabal.runtime.router", *self._router_args())
             self.supervisor.add("router", argv, logs / "router.log", essential=False)
-        for role, index in placement(self.cfg)[self.node]:
-            argv = worker_argv(self.config_path, role, index)
-            self.supervisor.add(f"{role}:{index}", argv, logs / f"{role}-{index}.log")
+        for procs in processes(placement(self.cfg)[self.node]):
+            argv = worker_argv(self.config_path, procs)
+            name = process_name(procs)
+            self.supervisor.add(name, argv, logs / f"{name.replace(':', '-')}.log")
 
     def _router_args(self) -> list[str]:
         args = [a for ep in self.cfg.cluster.listen for a in ("--listen", ep)]
@@ -192,9 +204,7 @@ class Launcher:
             if self.leader:
                 for _ in range(3):
                     transport.publish(Channel.CONTROL, Control("stop"))
-            self.supervisor.stop_all(
-                self.cfg.cluster.shutdown_timeout_s, last=("owner:0", "router")
-            )
+            self.supervisor.stop_all(self.cfg.cluster.shutdown_timeout_s, later=STOP_LATER)
             if recorder is not None:
                 recorder.poll()
             transport.close()

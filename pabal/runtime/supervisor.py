@@ -122,16 +122,18 @@ class Supervisor:
     def alive(self) -> dict[str, bool]:
         return {c.name: c.proc is not None and c.proc.poll() is None for c in self.children}
 
-    def stop_all(self, timeout_s: float, last: tuple[str, ...] = ()) -> None:
-        """SIGTERM everyone (the names in `last` after the others are gone), then SIGKILL."""
+    def stop_all(self, timeout_s: float, later: tuple[tuple[str, ...], ...] = ()) -> None:
+        """SIGTERM everyone in stages: first all but those named in `later`, then each of its
+        groups in turn once the previous stage is gone; SIGKILL what outlives `timeout_s`."""
         self.stopping = True
-        first = [c for c in self.children if c.name not in last]
-        later = [c for c in self.children if c.name in last]
-        for group in (first, later):
-            for child in group:
+        named = {name for group in later for name in group}
+        stages = [[c for c in self.children if c.name not in named]]
+        stages += [[c for c in self.children if c.name in group] for group in later]
+        for stage in stages:
+            for child in stage:
                 _signal(child, signal.SIGTERM)
             deadline = time.monotonic() + timeout_s
-            for child in group:
+            for child in stage:
                 if child.proc is None:
                     continue
                 try:

@@ -9,6 +9,7 @@ import time
 from pabal.messages import Heartbeat
 from pabal.transport import keys
 from pabal.transport.base import Channel
+from pabal.transport.hosted import HostedTransport
 from pabal.transport.zenoh_transport import ZenohTransport
 
 HEARTBEAT_INTERVAL_S = 1.0
@@ -17,8 +18,16 @@ HEARTBEAT_INTERVAL_S = 1.0
 class Heartbeater:
     """Publishes a `Heartbeat` on `pabal/<run>/heartbeat/<role>/<index>` when one is due."""
 
-    def __init__(self, transport: ZenohTransport, role: str, index: int, restarts: int) -> None:
+    def __init__(
+        self,
+        transport: ZenohTransport | HostedTransport,
+        role: str,
+        index: int,
+        restarts: int,
+        with_transport: bool = True,
+    ) -> None:
         self.transport = transport
+        self.with_transport = with_transport  # one heartbeat per process carries its counters
         self.role = role
         self.index = index
         self.restarts = restarts
@@ -34,7 +43,8 @@ class Heartbeater:
             self.beat(counters, state)
 
     def beat(self, counters: dict[str, float], state: str) -> None:
-        merged = {**counters, **{k: float(v) for k, v in self.transport.counters().items()}}
+        own = self.transport.counters() if self.with_transport else {}
+        merged = {**counters, **{k: float(v) for k, v in own.items()}}
         message = Heartbeat(
             role=self.role,
             index=self.index,

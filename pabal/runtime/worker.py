@@ -1,8 +1,10 @@
-"""`python -m pabal.runtime.worker --config FILE --role ROLE --index I`: one PABAL process.
+"""`python -m pabal.runtime.worker --config FILE --role ROLE --index I [--also ROLE:I]`: one
+PABAL process.
 
-Opens its own Zenoh session (never inherited across fork), builds its role, and loops:
-step the role, answer queries, heartbeat, until a `stop` control message or SIGTERM. On the
-way out the role finishes cleanly (the parameter owner writes its final checkpoint).
+Opens its own Zenoh session (never inherited across fork), builds its roles (the parameter
+owner's process also hosts learner 0: `pabal.config.processes`), and loops: step each role,
+answer queries, heartbeat for each, until a `stop` control message or SIGTERM. On the way out
+the roles finish cleanly (the parameter owner writes its final checkpoint).
 """
 
 from __future__ import annotations
@@ -14,17 +16,18 @@ from pathlib import Path
 
 from pabal.config import ROLES, ConfigError, TrainConfig, load_config
 from pabal.messages import Control
-from pabal.runtime.drivers import make_driver
+from pabal.runtime.drivers import host
 from pabal.runtime.signals import StopRequest
 from pabal.runtime.telemetry import Heartbeater
 from pabal.transport.base import Channel
+from pabal.transport.hosted import HostedTransport
 from pabal.transport.zenoh_transport import ZenohTransport, session_config
 
 # An idle process wakes when anything arrives, and at least this often.
 IDLE_WAIT_S = 0.05
 
 
-def client_transport(cfg: TrainConfig, sender: str) -> ZenohTransport:
+def client_transport(cfg: TrainConfig, sender: str, remote_only: bool = False) -> ZenohTransport:
     """A Zenoh client session to the run's router, under the run's key prefix."""
     c = cfg.cluster
     tls = None
@@ -36,33 +39,45 @@ def client_transport(cfg: TrainConfig, sender: str) -> ZenohTransport:
             "enable_mtls": True,
         }
     conf = session_config("client", connect=c.endpoints, tls=tls)
-    return ZenohTransport(conf, run=cfg.run.name, sender=sender)
+    return ZenohTransport(conf, run=cfg.run.name, sender=sender, remote_only=remote_only)
 
 
-def serve(cfg: TrainConfig, role: str, index: int, restarts: int) -> int:
+def serve(cfg: TrainConfig, procs: list[tuple[str, int]], restarts: int) -> int:
     stop = StopRequest()
     launcher = os.getppid()
-    transport = client_transport(cfg, f"{role}-{index}")
+    name = f"{procs[0][0]}-{procs[0][1]}"
+    session = client_transport(cfg, name, remote_only=len(procs) > 1)
+    transport = HostedTransport(session) if len(procs) > 1 else session
     control = transport.subscribe(Channel.CONTROL)
-    heart = Heartbeater(transport, role, index, restarts)
-    heart.beat({}, state="starting")  # visible at once, before the (slower) role build
-    driver = make_driver(cfg, role, index, transport, restarts)
+    # The process's transport counters go with its first role's heartbeats only.
+    hearts = [
+        Heartbeater(transport, r, i, restarts, with_transport=n == 0)
+        for n, (r, i) in enumerate(procs)
+    ]
+    for heart in hearts:
+        heart.beat({}, state="starting")  # visible at once, before the (slower) role build
+    drivers = host(cfg, procs, transport, restarts)
     try:
         while not stop:
-            did = driver.step()
+            did = False
+            for driver in drivers:
+                did = driver.step() or did
             transport.pump()
             commands: list[Control] = control.drain()
             if any(c.command == "stop" for c in commands):
                 break
             if os.getppid() != launcher:  # the launcher died without stopping us
-                print(f"{role}:{index}: launcher gone; stopping", flush=True)
+                print(f"{name}: launcher gone; stopping", flush=True)
                 break
-            heart.maybe_beat(driver.counters())
+            for heart, driver in zip(hearts, drivers, strict=True):
+                heart.maybe_beat(driver.counters())
             if not did:
                 transport.wait(IDLE_WAIT_S)
-        heart.beat(driver.counters(), state="stopping")
-        driver.finish()
-        heart.beat(driver.counters(), state="stopped")
+        for heart, driver in zip(hearts, drivers, strict=True):
+            heart.beat(driver.counters(), state="stopping")
+        for heart, driver in zip(hearts, drivers, strict=True):
+            driver.finish()
+            heart.beat(driver.counters(), state="stopped")
     finally:
         transport.close()
     return 0
@@ -74,13 +89,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--role", choices=ROLES, required=True)
     parser.add_argument("--index", type=int, default=0)
     parser.add_argument("--restarts", type=int, default=0)
+    parser.add_argument(
+        "--also", action="append", default=[], type=_proc, help="another role:index to host"
+    )
     args = parser.parse_args(argv)
     try:
         cfg = load_config(args.config)
     except ConfigError as exc:
         print(f"pabal worker: error: {exc}", file=sys.stderr)
         return 2
-    return serve(cfg, args.role, args.index, args.restarts)
+    return serve(cfg, [(args.role, args.index), *args.also], args.restarts)
+
+
+def _proc(spec: str) -> tuple[str, int]:
+    role, _, index = spec.partition(":")
+    if role not in ROLES or not index.isdigit():
+        raise argparse.ArgumentTypeError(f"{spec!r}: expected ROLE:INDEX")
+    return role, int(index)
 
 
 if __name__ == "__main__":

@@ -52,6 +52,9 @@ class InProcTransport:
     def serve(self, channel: Channel, index: int, handler: Callable[[Any], Any]) -> None:
         self._handlers[(channel, index)] = handler
 
+    def serves(self, channel: Channel, index: int) -> bool:
+        return (channel, index) in self._handlers
+
     def request(self, channel: Channel, index: int, payload: Any) -> Callable[[], Any | None]:
         """The handler runs when the reply is read, so one process's order stays the caller's."""
         handler = self._handlers.get((channel, index))

@@ -142,8 +142,12 @@ class ZenohTransport:
         sender: str,
         queue_bytes: int = QUEUE_BYTES,
         request_timeout_s: float = REQUEST_TIMEOUT_S,
+        remote_only: bool = False,
     ) -> None:
         self.session = zenoh.open(config)
+        # Set where the process's own roles talk by reference (`HostedTransport`): this session
+        # then neither hears its own messages nor counts its own subscribers as wanting them.
+        self._locality = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
         self.run = run
         self.sender = sender
         self.queue_bytes = queue_bytes
@@ -166,7 +170,10 @@ class ZenohTransport:
     def subscribe_key(self, key_expr: str, channel: Channel) -> ZenohSubscription:
         """Subscribe to any key expression (e.g. every heartbeat) carrying `channel`'s type."""
         sub = ZenohSubscription(channel, self.run, self.queue_bytes, self._counts, self.activity)
-        self._declared.append(self.session.declare_subscriber(key_expr, sub.on_sample))
+        declared = self.session.declare_subscriber(
+            key_expr, sub.on_sample, allowed_origin=self._locality
+        )
+        self._declared.append(declared)
         self._subscriptions.append(sub)
         return sub
 
@@ -206,7 +213,10 @@ class ZenohTransport:
                 else zenoh.CongestionControl.BLOCK
             )
             pub = self.session.declare_publisher(
-                key_expr, congestion_control=congestion, reliability=zenoh.Reliability.RELIABLE
+                key_expr,
+                congestion_control=congestion,
+                reliability=zenoh.Reliability.RELIABLE,
+                allowed_destination=self._locality,
             )
             self._publishers[key_expr] = pub
         return pub

@@ -22,8 +22,9 @@ def router():
 def client(router):
     opened: list[ZenohTransport] = []
 
-    def make(run: str = "test-run", sender: str = "t") -> ZenohTransport:
-        t = ZenohTransport(session_config("client", connect=[router]), run=run, sender=sender)
+    def make(run: str = "test-run", sender: str = "t", remote_only: bool = False) -> ZenohTransport:
+        conf = session_config("client", connect=[router])
+        t = ZenohTransport(conf, run=run, sender=sender, remote_only=remote_only)
         opened.append(t)
         return t
 

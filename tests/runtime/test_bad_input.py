@@ -54,27 +54,38 @@ RUN = "c"
 TOTAL = 10_000
 Proc = tuple[str, int]
 LAUNCHER: Proc = ("launcher", 0)
-WORKERS: list[Proc] = [("owner", 0), ("evaluator", 0), ("buffer", 0), ("learner", 0), ("actor", 0)]
+WORKERS: list[Proc] = [
+    ("owner", 0),
+    ("evaluator", 0),
+    ("buffer", 0),
+    ("learner", 0),
+    ("learner", 1),
+    ("actor", 0),
+]
+# Learner 0 runs in the owner's process on the owner's model: it hears no weights, and the
+# process's transport counts travel in the owner's heartbeats.
+HOSTED: Proc = ("learner", 0)
+PROCESSES = [p for p in WORKERS if p != HOSTED]
 BATCH_KEY = keys.key(RUN, Channel.BATCH, 0)
 QUERY_WINDOW = 16  # outstanding batch queries, well under the buffer's PENDING_QUERIES
 COUNTED = ("rejected/", "wire_error/", "dropped/")
 # Roles whose `rejected` counts every misfit they receive (they have no keep-last channel).
 ROLE_EXACT = {("buffer", 0), ("owner", 0)}
 
-# Who hears each key in cluster_file's topology (one actor, buffer and learner). The batch key
-# is queried, not published; the buffer answers.
+# Who hears each key in cluster_file's topology (one actor and buffer, two learners). The batch
+# key is queried, not published; the buffer answers.
 HEARD_BY: dict[str, tuple[Channel, list[Proc]]] = {
     keys.key(RUN, Channel.TRANSITIONS, 0): (Channel.TRANSITIONS, [("buffer", 0)]),
     BATCH_KEY: (Channel.BATCH, [("buffer", 0)]),
     keys.key(RUN, Channel.GRADIENTS): (Channel.GRADIENTS, [("owner", 0)]),
-    keys.key(RUN, Channel.WEIGHTS, 0): (Channel.WEIGHTS, [("learner", 0)]),
+    keys.key(RUN, Channel.WEIGHTS, 1): (Channel.WEIGHTS, [("learner", 1)]),
     keys.key(RUN, Channel.POLICY): (Channel.POLICY, [("actor", 0), ("evaluator", 0)]),
     keys.key(RUN, Channel.EPISODES): (Channel.EPISODES, [LAUNCHER]),
     keys.key(RUN, Channel.EVAL): (Channel.EVAL, [LAUNCHER]),
     keys.key(RUN, Channel.FLOW): (Channel.FLOW, [("actor", 0)]),
     keys.heartbeat(RUN, "buffer", 0): (Channel.HEARTBEAT, [LAUNCHER]),
     keys.heartbeat(RUN, "owner", 0): (Channel.HEARTBEAT, [LAUNCHER]),
-    keys.key(RUN, Channel.CONTROL): (Channel.CONTROL, [*WORKERS, LAUNCHER]),
+    keys.key(RUN, Channel.CONTROL): (Channel.CONTROL, [*PROCESSES, LAUNCHER]),
 }
 
 
@@ -267,7 +278,7 @@ def training(beats: dict) -> bool:
 
 
 def test_malformed_message_storm_is_counted_exactly(tmp_path):
-    path, endpoint = cluster_file(tmp_path, updates=100_000)
+    path, endpoint = cluster_file(tmp_path, updates=100_000, topology={"learners": 2})
     plan = storm(np.random.default_rng(0), TOTAL)
     exact, bounded = account(plan)
     proc = launch(path)

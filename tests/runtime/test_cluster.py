@@ -71,8 +71,9 @@ def test_cluster_trains_to_budget_and_checkpoints(tmp_path):
     metrics = (root / "metrics.csv").read_text()
     assert "actor/episode_return" in metrics and "eval/score" in metrics
     assert "learner/critic_loss" in metrics
-    for name in ("owner-0", "actor-0", "buffer-0", "learner-0", "evaluator-0", "router"):
+    for name in ("owner-0", "actor-0", "buffer-0", "evaluator-0", "router"):
         assert (root / "logs" / f"{name}.log").exists()
+    assert not (root / "logs" / "learner-0.log").exists()  # it runs in the owner's process
 
 
 def test_killed_actor_is_restarted_and_run_completes(tmp_path):
@@ -85,6 +86,7 @@ def test_killed_actor_is_restarted_and_run_completes(tmp_path):
             beats = heartbeats(endpoint, 1.5)
             if beats.get(("owner", 0)) and beats[("owner", 0)].counters.get("updates", -1) > 20:
                 break
+        assert beats[("learner", 0)].pid == beats[("owner", 0)].pid  # hosted by the owner
         actor = beats[("actor", 0)]
         os.kill(actor.pid, signal.SIGKILL)
         deadline = time.monotonic() + 30

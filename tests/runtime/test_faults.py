@@ -16,6 +16,10 @@ pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 
 # The goal is 5 s (pabal/testing/soak.py measures it); the test allows for a loaded CI machine.
 RECOVERY_LIMIT_S = 10.0
+# One process of each kind. Learner 0 runs in the owner's process, so learner 1 is the learner
+# process of its own; 6 roles heartbeat.
+VICTIMS = [("actor", 0), ("buffer", 0), ("learner", 1), ("evaluator", 0), ("owner", 0)]
+ROLES = 6
 
 
 def wait_for_updates(endpoint: str, at_least: float, timeout: float = 90.0) -> dict:
@@ -23,35 +27,43 @@ def wait_for_updates(endpoint: str, at_least: float, timeout: float = 90.0) -> d
     while time.monotonic() < deadline:
         beats = heartbeats(endpoint, 1.2)
         owner = beats.get(("owner", 0))
-        if owner is not None and owner.counters.get("updates", -1) >= at_least and len(beats) == 5:
+        if (
+            owner is not None
+            and owner.counters.get("updates", -1) >= at_least
+            and len(beats) == ROLES
+        ):
             return beats
     raise AssertionError(f"owner did not reach {at_least} updates")
 
 
-def kill_and_time_recovery(endpoint: str, role: str, pid: int) -> tuple[float, dict]:
+def kill_and_time_recovery(endpoint: str, victim: tuple[str, int], pid: int) -> tuple[float, dict]:
     os.kill(pid, signal.SIGKILL)
     killed = time.monotonic()
     deadline = killed + 30
     while time.monotonic() < deadline:
         beats = heartbeats(endpoint, 0.5)
-        hb = beats.get((role, 0))
+        hb = beats.get(victim)
         if hb is not None and hb.pid != pid:
             return time.monotonic() - killed, beats
-    raise AssertionError(f"{role} did not come back")
+    raise AssertionError(f"{victim} did not come back")
 
 
 def test_every_role_survives_kill_9(tmp_path):
     path, endpoint = cluster_file(
-        tmp_path, updates=100_000, run={"checkpoint_interval_updates": 50}
+        tmp_path,
+        updates=100_000,
+        run={"checkpoint_interval_updates": 50},
+        topology={"learners": 2},
     )
     proc = launch(path)
     recoveries = {}
     try:
         beats = wait_for_updates(endpoint, 60)
-        for role in ("actor", "buffer", "learner", "evaluator", "owner"):
+        for victim in VICTIMS:
+            role = victim[0]
             before = beats[("owner", 0)].counters.get("updates", -1)
             checkpoint = load_latest(tmp_path / "runs" / "c" / "checkpoints")["owner"]["version"]
-            recoveries[role], beats = kill_and_time_recovery(endpoint, role, beats[(role, 0)].pid)
+            recoveries[role], beats = kill_and_time_recovery(endpoint, victim, beats[victim].pid)
             beats = wait_for_updates(endpoint, 0)
             after = beats[("owner", 0)].counters.get("updates", -1)
             # the owner restarts from its last checkpoint; everyone else leaves it untouched
@@ -64,5 +76,5 @@ def test_every_role_survives_kill_9(tmp_path):
         proc.send_signal(signal.SIGINT)
         proc.communicate(timeout=120)
     log = (tmp_path / "runs" / "c" / "train.log").read_text()
-    for role in ("actor", "buffer", "learner", "evaluator", "owner"):
-        assert f"{role}:0 restarted (1)" in log
+    for role, index in VICTIMS:
+        assert f"{role}:{index} restarted (1)" in log

@@ -17,7 +17,7 @@ from pabal.testing import netns as demo
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 
-UPDATES = 300
+UPDATES = 1000  # long enough that the last actor host to start still joins a fast run
 
 
 @pytest.mark.timeout(180)

@@ -46,3 +46,31 @@ def test_healthy_run_resets_the_streak(tmp_path, monkeypatch):
     assert all(x.fields["restart_in_s"] == 0.05 and x.fields["code"] == 3 for x in exits)
     assert all(x.line() == "x:0 exited with 3; restart in 0.1s" for x in exits)
     s.stop_all(timeout_s=5)
+
+
+def test_stop_all_stops_in_stages_each_after_the_previous_is_gone(tmp_path):
+    order = tmp_path / "order"
+    # Each child, on SIGTERM, lingers a little and then notes its name: a later stage must
+    # not be signalled before an earlier one has exited.
+    linger = (
+        "import signal, sys, time\n"
+        "def stop(*_):\n"
+        "    time.sleep(0.3)\n"
+        "    open(sys.argv[2], 'a').write(sys.argv[1] + '\\n')\n"
+        "    sys.exit(0)\n"
+        "signal.signal(signal.SIGTERM, stop)\n"
+        "open(sys.argv[2] + '.' + sys.argv[1], 'w').close()\n"
+        "while True: time.sleep(0.05)\n"
+    )
+    s = Supervisor(max_restarts=0, backoff_s=0.05)
+    for name in ("router", "owner:0", "actor:0", "evaluator:0", "buffer:0"):
+        argv = [sys.executable, "-c", linger, name, str(order)]
+        s.add(name, argv, tmp_path / f"{name}.log", essential=False)
+    s.start_all()
+    deadline = time.monotonic() + 30
+    while len(list(tmp_path.glob("order.*"))) < 5 and time.monotonic() < deadline:
+        time.sleep(0.05)  # every child has its handler installed
+    s.stop_all(timeout_s=10, later=(("evaluator:0", "owner:0"), ("router",)))
+    stopped = order.read_text().split()
+    assert set(stopped[:2]) == {"actor:0", "buffer:0"}
+    assert set(stopped[2:4]) == {"evaluator:0", "owner:0"} and stopped[4] == "router"

@@ -1,0 +1,38 @@
+"""What the drivers add around their roles: the policy versions the owner sends at once, and the
+evaluator's last evaluation."""
+
+from __future__ import annotations
+
+from pabal.runtime import drivers
+from pabal.runtime.drivers import EvaluatorDriver, OwnerDriver
+from pabal.transport.base import Channel
+from pabal.transport.inproc import InProcTransport
+
+
+def test_each_evaluation_point_and_the_budget_get_their_policy_at_once(tiny, monkeypatch):
+    monkeypatch.setattr(drivers, "POLICY_INTERVAL_S", 1e9)  # nothing else goes out
+    cfg = tiny(eval={"interval_updates": 10, "episodes": 1, "best_of": 1}, budget={"updates": 25})
+    transport = InProcTransport()
+    policy = transport.subscribe(Channel.POLICY)
+    owner = OwnerDriver(cfg, 0, transport)
+    assert [p.version for p in policy.drain()] == [0]  # the start-up broadcast
+    sent = []
+    for version in range(1, 31):
+        owner.model.version = version  # as if an update had been applied
+        owner.role.publish(groups=[])  # what an update publishes
+        owner.step()
+        sent += [p.version for p in policy.drain()]
+    assert sent == [10, 20, 25, 30]
+
+
+def test_a_stopping_evaluator_scores_a_policy_that_crossed_a_point_first(tiny):
+    cfg = tiny(eval={"interval_updates": 10, "episodes": 1, "best_of": 1})
+    transport = InProcTransport()
+    evaluations = transport.subscribe(Channel.EVAL)
+    evaluator = EvaluatorDriver(cfg, 0, transport)
+    owner = OwnerDriver(cfg, 0, transport)
+    assert not evaluator.step()  # holds version 0: nothing to score
+    owner.model.version = 10
+    owner.role.publish_policy()  # the stop comes before the evaluator's next step
+    evaluator.finish()
+    assert [e.version for e in evaluations.drain()] == [10]
