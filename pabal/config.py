@@ -431,14 +431,12 @@ def processes(placed: list[tuple[str, int]]) -> list[list[tuple[str, int]]]:
     """A node's roles grouped into processes, each led by its first role: one process each,
     except that learner 0 runs in the owner's process when the node runs both. It then computes on
     the owner's model: its gradients and the weights it computes on never cross a process."""
-    groups = [[proc] for proc in placed if proc != OWNERS_LEARNER]
-    owner = next((g for g in groups if g[0] == ("owner", 0)), None)
-    if OWNERS_LEARNER in placed:
-        if owner is None:
-            groups.insert(placed.index(OWNERS_LEARNER), [OWNERS_LEARNER])
-        else:
-            owner.append(OWNERS_LEARNER)
-    return groups
+    hosted = ("owner", 0) in placed and OWNERS_LEARNER in placed
+    return [
+        [proc, OWNERS_LEARNER] if hosted and proc == ("owner", 0) else [proc]
+        for proc in placed
+        if not (hosted and proc == OWNERS_LEARNER)
+    ]
 
 
 def _expand(spec: str, counts: dict[str, int]) -> list[tuple[str, int]]:
