@@ -163,7 +163,7 @@ def _time(
             best = min(best, time.perf_counter() - start)
         times.append(best * 1e3)
         needed.append(result.status is not Status.UNCHANGED)
-    return np.array(times), np.array(needed)
+    return np.array(times), np.array(needed, dtype=bool)
 
 
 def main() -> None:
@@ -174,6 +174,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="best of this many calls")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    if args.scenes < 1 or args.cvxpy_scenes < 0 or args.repeats < 1:
+        parser.error("--scenes and --repeats must be at least 1, --cvxpy-scenes at least 0")
     rng = np.random.default_rng(args.seed)
     scenes = [make_scene(rng, args.curved) for _ in range(args.scenes)]
 
@@ -184,7 +186,8 @@ def main() -> None:
     shield_core._reachable = _keep_all
     try:
         rows.append(("shield, no pruning", *_time(SafetyShield(0.5), scenes, args.repeats)))
-        for label, solver in [("cvxpy, default solver", None), ("cvxpy, Clarabel", cp.CLARABEL)]:
+        baselines = [("cvxpy, default solver", None), ("cvxpy, Clarabel", cp.CLARABEL)]
+        for label, solver in baselines if args.cvxpy_scenes > 0 else []:
             baseline = SafetyShield(0.5)
             baseline._qp = CvxpyQp(solver)
             times, needed = _time(baseline, scenes[: args.cvxpy_scenes], args.repeats)

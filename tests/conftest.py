@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from pabal.config import TrainConfig, validate_config
+
+# Property tests: derandomized in CI (the same examples on every run, so a new counterexample
+# cannot turn up on the day a change must land); random locally, with the example database, so
+# that new ones do turn up while someone is there to look.
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.register_profile("dev", print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.get("CI") else "dev"))
 
 
 def tiny_config(run_dir: Path, **sections) -> TrainConfig:

@@ -64,6 +64,8 @@ BAD_FILES = {
         "cluster.listen",
     ),
     "bad port": ("mode: cluster\ncluster: {connect: ['tcp/1.2.3.4:abc']}\n", "cluster.connect"),
+    "empty file": ("", "empty config; write {} in it"),
+    "only comments": ("# nothing set yet\n", "empty config"),
     "bad node name": ("mode: cluster\ncluster: {nodes: [{name: 'a b', roles: [owner]}]}\n", "name"),
 }
 

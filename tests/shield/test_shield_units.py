@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from shield_reference import barrier, random_scene, signed_distance
 
@@ -97,8 +97,10 @@ def test_an_edge_needs_two_distinct_points():
 
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), u=st.tuples(st.floats(-1, 1), st.floats(-1, 1)))
+@example(seed=537, u=(0.0, 0.0))  # infeasible: the slack's penalty dominates the objective
 def test_pruned_rows_cannot_bind_in_the_qp(seed, u):
-    """The QP over the kept rows has the same solution as the QP over every row."""
+    """The QP over the kept rows has the same solution as the QP over every row: its minimiser
+    meets every row, pruned ones included, at the same objective."""
     world = random_scene(seed, 6, False)
     half = np.array([3.0, 0.7])
     u = np.array(u)
@@ -108,13 +110,23 @@ def test_pruned_rows_cannot_bind_in_the_qp(seed, u):
     jac_u = jac * half
     low, high = np.maximum(u - 0.5, -1), np.minimum(u + 0.5, 1)
     keep = _reachable(g, jac_u, u, low, high)
-    u_star, weight = np.array([0.3, -0.2]), np.array([0.2, 1.0])
-    pruned = QpSolver(1e4, 1e-5).solve(u_star, weight, u, g[keep], jac_u[keep], low, high)
-    full = QpSolver(1e4, 1e-5).solve(u_star, weight, u, g, jac_u, low, high)
-    # Equal up to the interior-point solver's accuracy; a binding dropped row would move it
-    # by the scale of the trust region.
-    np.testing.assert_allclose(pruned[0], full[0], atol=1e-4)
+    u_star, weight, penalty, tightening = np.array([0.3, -0.2]), np.array([0.2, 1.0]), 1e4, 1e-5
+    pruned = QpSolver(penalty, tightening).solve(u_star, weight, u, g[keep], jac_u[keep], low, high)
+    full = QpSolver(penalty, tightening).solve(u_star, weight, u, g, jac_u, low, high)
+
+    def objective(x, t):
+        return np.sum(weight * (x - u_star) ** 2) + penalty * t
+
+    # A binding dropped row would be violated by the pruned minimiser.
+    violation = jac_u @ pruned[0] - (jac_u @ u - g - tightening) - pruned[1]
+    assert violation.max() <= 1e-6
+    # Clarabel's stated accuracy is relative (tol_gap_rel = 1e-8 of the objective): with a
+    # slack the objective is dominated by penalty * t, and the minimiser is only as accurate
+    # as that; without one, it is pinned to 1e-4.
+    assert objective(*pruned) == pytest.approx(objective(*full), rel=1e-7, abs=1e-7)
     assert pruned[1] == pytest.approx(full[1], abs=1e-6)
+    if full[1] < 1e-6:
+        np.testing.assert_allclose(pruned[0], full[0], atol=1e-4)
 
 
 def test_out_of_bounds_action_is_brought_into_the_box():
