@@ -291,7 +291,11 @@ class ClusterConfig(Strict):
     tls: TlsConfig | None = None
     max_restarts: int = Field(default=5, ge=0)
     restart_backoff_s: float = Field(default=1.0, gt=0)
-    heartbeat_timeout_s: float = Field(default=5.0, gt=0)
+    # A process silent this long (heartbeats come every second) is shown dead by pabal-monitor
+    # and killed and restarted by its launcher; while it builds its roles it has
+    # `startup_timeout_s` (a new interpreter importing torch and starting SUMO on a loaded node).
+    heartbeat_timeout_s: float = Field(default=5.0, ge=2.0)
+    startup_timeout_s: float = Field(default=120.0, gt=0)
     shutdown_timeout_s: float = Field(default=30.0, gt=0)
 
     @model_validator(mode="after")

@@ -27,6 +27,7 @@ EVENT_LINES: dict[str, str] = {
     "eval": "eval at updates={updates}: best {best_of} of {episodes} = {score:.2f}",
     "exited": "{process} exited with {code}; restart in {restart_in_s:.1f}s",
     "restarted": "{process} restarted ({restarts})",
+    "hung": "{process} sent no heartbeat for {silent_s:.1f}s; killed",
     "budget_reached": "budget reached at updates={updates}",
     "interrupted": "interrupted: writing a final checkpoint",
     "cannot_run": "cannot run: {reason}",

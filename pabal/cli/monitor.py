@@ -176,7 +176,7 @@ def _live(args: argparse.Namespace) -> int:
     limits = Limits()
     expected = {}
     if cfg is not None:
-        thresholds = Thresholds.from_timeout(cfg.cluster.heartbeat_timeout_s)
+        thresholds = Thresholds.from_config(cfg.cluster)
         limits = Limits.from_config(cfg)
         expected = expected_processes(cfg)
     if args.once:

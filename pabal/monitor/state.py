@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, NamedTuple
 
 from pabal import metrics
-from pabal.config import ROLES, TrainConfig, placement
+from pabal.config import ROLES, ClusterConfig, TrainConfig, placement
 from pabal.messages import EpisodeMessage, EvalMessage, Heartbeat
 from pabal.roles.evaluator import outcome_rates
 from pabal.runtime.telemetry import HEARTBEAT_INTERVAL_S
@@ -22,8 +22,6 @@ from pabal.transport.channels import KEEP_LAST
 
 # Two and a half missed heartbeats: late. `cluster.heartbeat_timeout_s` without one: dead.
 LATE_AFTER_S = 2.5 * HEARTBEAT_INTERVAL_S
-# A process says "starting" once before building its role, and nothing until that is done.
-STARTUP_S = 30.0
 # Rates are averaged over the heartbeats of the last few seconds, so one late beat is no spike.
 RATE_WINDOW_S = 5.0
 EVAL_HISTORY = 64
@@ -58,14 +56,17 @@ class Thresholds:
     """A process is late after `late_s` without a heartbeat and dead after `dead_s`."""
 
     late_s: float = LATE_AFTER_S
-    dead_s: float = 5.0
+    dead_s: float = ClusterConfig.model_fields["heartbeat_timeout_s"].default
+    # A process says "starting" once before building its roles, and nothing until that is done.
+    startup_s: float = ClusterConfig.model_fields["startup_timeout_s"].default
     # How long to wait for a first heartbeat before calling a process missing (default
     # late_s; `--once` with a shorter `--wait` settles when the wait ends).
     grace_s: float | None = None
 
     @classmethod
-    def from_timeout(cls, dead_s: float) -> Thresholds:
-        return cls(late_s=min(LATE_AFTER_S, dead_s / 2), dead_s=dead_s)
+    def from_config(cls, cluster: ClusterConfig) -> Thresholds:
+        dead_s = cluster.heartbeat_timeout_s
+        return cls(min(LATE_AFTER_S, dead_s / 2), dead_s, cluster.startup_timeout_s)
 
     @property
     def first_beat_s(self) -> float:
@@ -231,7 +232,7 @@ def classify(age_s: float | None, reported: str | None, watched_s: float, t: Thr
     if reported == "stopped":
         return "stopped"
     if reported == "starting":  # one beat, then silence while it builds its env and model
-        return "starting" if age_s <= max(t.dead_s, STARTUP_S) else "dead"
+        return "starting" if age_s <= max(t.dead_s, t.startup_s) else "dead"
     if age_s > t.dead_s:
         return "dead"
     if reported == "stopping":

@@ -80,6 +80,7 @@ class RunSummary:
     recent_return: float | None
     restarts: dict[str, int]
     exits: dict[str, int]
+    hung: dict[str, int]  # of the exits: killed by the launcher after going silent
     drops: dict[str, float]
     checkpoint: int | None
     plots: list[str] = field(default_factory=list)
@@ -184,16 +185,16 @@ def session_status(session: Sequence[Event]) -> str:
     return "stopped before the budget"
 
 
-def restart_counts(events: Sequence[Event]) -> tuple[dict[str, int], dict[str, int]]:
-    """Per process: restarts (the supervisor's count, summed over sessions) and exits."""
-    restarts: Counter[str] = Counter()
-    exits: Counter[str] = Counter()
+def restart_counts(
+    events: Sequence[Event],
+) -> tuple[dict[str, int], dict[str, int], dict[str, int]]:
+    """Per process: restarts (the supervisor's count, summed over sessions), exits, and the
+    exits that were kills of a hung process."""
+    counts: dict[str, Counter[str]] = {k: Counter() for k in ("restarted", "exited", "hung")}
     for event in events:
-        if event.kind == "restarted":
-            restarts[event.fields["process"]] += 1
-        elif event.kind == "exited":
-            exits[event.fields["process"]] += 1
-    return dict(restarts), dict(exits)
+        if event.kind in counts:
+            counts[event.kind][event.fields["process"]] += 1
+    return dict(counts["restarted"]), dict(counts["exited"]), dict(counts["hung"])
 
 
 def last_values(rows: Sequence[Row], wanted: Callable[[str], bool]) -> dict[str, float]:
@@ -241,7 +242,7 @@ def summarize(run_dir: Path) -> RunSummary:
     sessions = split_sessions(events)
     evals = eval_points(rows)
     returns = [r.value for r in rows if r.name == metrics.EPISODE_RETURN]
-    restarts, exits = restart_counts(events)
+    restarts, exits, hung = restart_counts(events)
     updates, env_steps = _progress(rows, events, latest_checkpoint(run_dir))
     wall = sum(s[-1].time - s[0].time for s in sessions) if sessions else None
     if wall is None and rows:
@@ -273,6 +274,7 @@ def summarize(run_dir: Path) -> RunSummary:
         ),
         restarts=restarts,
         exits=exits,
+        hung=hung,
         drops=last_values(rows, _is_loss),
         checkpoint=latest_checkpoint(run_dir),
     )
@@ -352,8 +354,14 @@ def _restarts(s: RunSummary) -> str:
         return "none"
     names = sorted(set(s.restarts) | set(s.exits))
     return ", ".join(
-        f"{n} exited {s.exits.get(n, 0)}x, restarted {s.restarts.get(n, 0)}x" for n in names
+        f"{n} exited {s.exits.get(n, 0)}x{_hung(s.hung.get(n, 0))}, "
+        f"restarted {s.restarts.get(n, 0)}x"
+        for n in names
     )
+
+
+def _hung(count: int) -> str:
+    return f" ({count} hung)" if count else ""
 
 
 def _drops(s: RunSummary) -> str:

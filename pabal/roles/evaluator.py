@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import gymnasium as gym
@@ -65,6 +66,15 @@ def best_k_mean(returns: list[float], k: int) -> float:
     return float(np.mean(sorted(returns, reverse=True)[:k]))
 
 
+@dataclass
+class Evaluation:
+    """An evaluation under way: the version it scores and its episodes so far."""
+
+    version: int
+    returns: list[float] = field(default_factory=list)
+    outcomes: list[str] = field(default_factory=list)
+
+
 class EvaluatorRole:
     """Runs `episodes` mean-action episodes and publishes the best-`best_of` average."""
 
@@ -115,17 +125,25 @@ class EvaluatorRole:
     def evaluate(self) -> EvalMessage:
         """Evaluate the newest weights received on the validation scenes seed, seed + 1, ..."""
         self.update()
-        returns, outcomes = [], []
-        for episode in range(self.episodes):
-            total, outcome = self._run_episode(self.seed + episode)
-            returns.append(total)
-            outcomes.append(outcome)
+        evaluation = Evaluation(self.version)
+        while (message := self.play(evaluation)) is None:
+            pass
+        return message
+
+    def play(self, evaluation: Evaluation) -> EvalMessage | None:
+        """Play the evaluation's next episode (a process heartbeats between them); after the
+        last, publish the result and return it."""
+        total, outcome = self._run_episode(self.seed + len(evaluation.returns))
+        evaluation.returns.append(total)
+        evaluation.outcomes.append(outcome)
+        if len(evaluation.returns) < self.episodes:
+            return None
         self.evaluations += 1
         message = EvalMessage(
-            version=self.version,
-            returns=tuple(returns),
-            score=best_k_mean(returns, self.best_of),
-            outcomes=tuple(outcomes),
+            version=evaluation.version,
+            returns=tuple(evaluation.returns),
+            score=best_k_mean(evaluation.returns, self.best_of),
+            outcomes=tuple(evaluation.outcomes),
         )
         self.transport.publish(Channel.EVAL, message)
         self._keep_if_best(message)

@@ -17,6 +17,7 @@ from pabal.algo.dsac import DSACModel
 from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
 from pabal.config import TrainConfig
 from pabal.messages import FlowMessage
+from pabal.roles.evaluator import Evaluation
 from pabal.transport.base import Channel, Transport
 
 # Weights are broadcast again after this long without an update.
@@ -257,16 +258,27 @@ class OwnerDriver:
 
 
 class EvaluatorDriver:
-    """Evaluates the newest policy each time the owner's version crosses the interval."""
+    """Evaluates the newest policy each time the owner's version crosses the interval, one
+    episode per step (so that the process keeps heartbeating through a long evaluation)."""
 
     def __init__(self, cfg: TrainConfig, index: int, transport: Transport):
         self.cfg = cfg
         self.env = builder.make_env(cfg.env, for_eval=True)
         self.role = builder.build_evaluator(cfg, self.env, transport)
         self._done: int | None = None  # the last interval evaluated (or current at start)
+        self._running: Evaluation | None = None
 
     def step(self) -> bool:
-        self.role.update()
+        if self._running is None:
+            self.role.update()  # the policy stays fixed while an evaluation is under way
+            if not self._point_crossed():
+                return False
+            self._running = Evaluation(self.role.version)
+        if self.role.play(self._running) is not None:
+            self._running = None
+        return True
+
+    def _point_crossed(self) -> bool:
         if self.role.version < 0:
             return False
         interval = self.role.version // self.cfg.eval.interval_updates
@@ -274,7 +286,6 @@ class EvaluatorDriver:
             self._done = interval
         if interval <= self._done:
             return False
-        self.role.evaluate()
         self._done = interval
         return True
 
@@ -283,9 +294,12 @@ class EvaluatorDriver:
         return {"weight_version": r.version, "evaluations": r.evaluations, "rejected": r.rejected}
 
     def finish(self) -> None:
-        """Score a policy that crossed an evaluation point (the budget's, typically) before the
-        stop came: the run's last evaluation is not lost."""
-        self.step()
+        """Complete the evaluation under way, then score a policy that crossed an evaluation
+        point (the budget's, typically) before the stop came: the last one is not lost."""
+        while self._running is not None:
+            self.step()
+        while self.step() and self._running is not None:
+            pass
         self.env.close()
 
 

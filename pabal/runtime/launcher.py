@@ -10,6 +10,7 @@ from __future__ import annotations
 import signal
 import socket
 import time
+from functools import partial
 from pathlib import Path
 
 import zenoh
@@ -20,6 +21,7 @@ from pabal.messages import Control, EpisodeMessage, EvalMessage, Heartbeat
 from pabal.progress import TrainingProgress
 from pabal.roles.evaluator import record_evaluation
 from pabal.rundir import RunDir
+from pabal.runtime.liveness import Liveness
 from pabal.runtime.signals import StopRequest
 from pabal.runtime.supervisor import CannotRun, Supervisor, python_module
 from pabal.runtime.worker import client_transport
@@ -86,9 +88,6 @@ class Recorder:
     def __init__(self, cfg: TrainConfig, run_dir: RunDir, transport) -> None:
         self.cfg = cfg
         self.run_dir = run_dir
-        self.heartbeats = transport.subscribe_key(
-            keys.all_heartbeats(cfg.run.name), Channel.HEARTBEAT
-        )
         self.episodes = transport.subscribe(Channel.EPISODES)
         self.evals = transport.subscribe(Channel.EVAL)
         self._actor_base: dict[int, float] = {}
@@ -102,8 +101,7 @@ class Recorder:
     def env_steps(self) -> int:
         return int(sum(self._actor_base.get(i, 0) + v for i, v in self._actor_last.items()))
 
-    def poll(self) -> None:
-        beats: list[Heartbeat] = self.heartbeats.drain()
+    def poll(self, beats: list[Heartbeat]) -> None:
         for hb in beats:
             if hb.role == "actor":
                 self._count_actor(hb.index, hb.counters.get("env_steps", 0.0))
@@ -159,7 +157,7 @@ class Launcher:
         logs = self.run_dir.root / "logs"
         if self.leader:
             argv = python_module("pabal.runtime.router", *self._router_args())
-            self.supervisor.add("router", argv, logs / "router.log", essential=False)
+            self.supervisor.add("router", argv, logs / "router.log", worker=False)
         for procs in processes(placement(self.cfg)[self.node]):
             argv = worker_argv(self.config_path, procs)
             name = process_name(procs)
@@ -193,6 +191,11 @@ class Launcher:
             print(f"pabal-launch: error: {message}")
             return EXIT_FAILED
         control = transport.subscribe(Channel.CONTROL)
+        self._heartbeats = transport.subscribe_key(
+            keys.all_heartbeats(self.cfg.run.name), Channel.HEARTBEAT
+        )
+        c = self.cfg.cluster
+        self._liveness = Liveness(c.heartbeat_timeout_s, c.startup_timeout_s)
         recorder = Recorder(self.cfg, self.run_dir, transport) if self.leader else None
         progress = TrainingProgress(self.cfg, enabled=self.cfg.run.progress and self.leader)
         code = EXIT_OK
@@ -206,15 +209,19 @@ class Launcher:
                     transport.publish(Channel.CONTROL, Control("stop"))
             self.supervisor.stop_all(self.cfg.cluster.shutdown_timeout_s, later=STOP_LATER)
             if recorder is not None:
-                recorder.poll()
+                recorder.poll(self._heartbeats.drain())
             transport.close()
             self.run_dir.event("node_stopped", node=self.node)
         return code
 
     def _loop(self, transport, control, recorder: Recorder | None, progress) -> int:
         while not self._stop:
+            beats: list[Heartbeat] = self._heartbeats.drain()
+            now = time.monotonic()
+            self._liveness.observe(beats, now)
             try:
-                for event in self.supervisor.poll():
+                events = self.supervisor.kill_hung(partial(self._liveness.silent_for, now=now))
+                for event in [*events, *self.supervisor.poll()]:
                     self.run_dir.event(event.kind, **event.fields)
             except CannotRun as exc:
                 self.run_dir.event("cannot_run", reason=str(exc))
@@ -224,7 +231,7 @@ class Launcher:
             if any(c.command == "stop" for c in commands) and not self.leader:
                 return EXIT_OK
             if recorder is not None:
-                recorder.poll()
+                recorder.poll(beats)
                 progress.update(
                     recorder.env_steps,
                     recorder.updates,

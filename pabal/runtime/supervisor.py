@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,7 +31,7 @@ class Child:
     name: str
     argv: list[str]
     log: Path
-    essential: bool = True
+    worker: bool = True  # a PABAL worker: told its restart count, and heartbeats
     proc: subprocess.Popen | None = None
     restarts: int = 0
     streak: int = 0  # consecutive restarts without a healthy run in between
@@ -58,8 +59,8 @@ class Supervisor:
         self.children: list[Child] = []
         self.stopping = False
 
-    def add(self, name: str, argv: list[str], log: Path, essential: bool = True) -> Child:
-        child = Child(name=name, argv=argv, log=log, essential=essential)
+    def add(self, name: str, argv: list[str], log: Path, worker: bool = True) -> Child:
+        child = Child(name=name, argv=argv, log=log, worker=worker)
         self.children.append(child)
         return child
 
@@ -69,7 +70,7 @@ class Supervisor:
 
     def _start(self, child: Child) -> None:
         child.log.parent.mkdir(parents=True, exist_ok=True)
-        argv = [*child.argv, "--restarts", str(child.restarts)] if child.essential else child.argv
+        argv = [*child.argv, "--restarts", str(child.restarts)] if child.worker else child.argv
         with open(child.log, "ab") as log:
             log.write(f"--- start {time.strftime('%H:%M:%S')} restarts={child.restarts}\n".encode())
             log.flush()
@@ -117,6 +118,21 @@ class Supervisor:
                 events.append(
                     Event("restarted", {"process": child.name, "restarts": child.restarts})
                 )
+        return events
+
+    def kill_hung(self, silent_for: Callable[[str, int, float], float | None]) -> list[Event]:
+        """SIGKILL every worker that `silent_for(name, pid, started_at)` calls hung; `poll`
+        then restarts it like a crashed one (with the same backoff and restart budget)."""
+        events: list[Event] = []
+        for child in self.children:
+            if self.stopping or not child.worker or child.proc is None:
+                continue
+            if child.proc.poll() is not None:
+                continue
+            silent = silent_for(child.name, child.proc.pid, child.started_at)
+            if silent is not None:
+                _signal(child, signal.SIGKILL)
+                events.append(Event("hung", {"process": child.name, "silent_s": silent}))
         return events
 
     def alive(self) -> dict[str, bool]:

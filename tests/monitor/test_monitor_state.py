@@ -9,6 +9,7 @@ import math
 import pytest
 from rich.console import Console
 
+from pabal.config import ClusterConfig
 from pabal.messages import EpisodeMessage, EvalMessage, Heartbeat
 from pabal.monitor.state import (
     Limits,
@@ -53,7 +54,8 @@ def view(snap, name):
         (9.0, "stopping", "dead"),
         (9.0, "stopped", "stopped"),
         (9.0, "starting", "starting"),
-        (31.0, "starting", "dead"),
+        (119.0, "starting", "starting"),
+        (121.0, "starting", "dead"),
     ],
 )
 def test_classify_by_heartbeat_age(age, reported, state):
@@ -79,9 +81,10 @@ def test_a_starting_beat_without_counters_is_shown_not_crashed_on():
     assert view(t.snapshot(4.1), "owner:0").rate == pytest.approx(50.0)
 
 
-def test_thresholds_follow_a_short_timeout():
-    assert Thresholds.from_timeout(5.0) == Thresholds(2.5, 5.0)
-    assert Thresholds.from_timeout(2.0) == Thresholds(1.0, 2.0)
+def test_thresholds_follow_the_cluster_config():
+    assert Thresholds.from_config(ClusterConfig()) == Thresholds(2.5, 5.0, 120.0)
+    short = ClusterConfig(heartbeat_timeout_s=2.0, startup_timeout_s=30.0)
+    assert Thresholds.from_config(short) == Thresholds(1.0, 2.0, 30.0)
 
 
 def test_alive_late_dead_transitions_with_the_clock():

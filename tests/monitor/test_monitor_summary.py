@@ -9,7 +9,14 @@ from pathlib import Path
 import pytest
 
 from pabal.cli.monitor import EXIT_OK, EXIT_USAGE, main
-from pabal.monitor.summary import Row, read_rows, success_milestones, summarize, throughput
+from pabal.monitor.summary import (
+    Row,
+    _restarts,
+    read_rows,
+    success_milestones,
+    summarize,
+    throughput,
+)
 from pabal.rundir import RunDir
 from pabal.single import SingleProcessTrainer
 
@@ -93,6 +100,7 @@ def test_cluster_log_restarts_outcomes_and_resumed_clock(tmp_path):
     node = {"node": "local", "processes": 6}
     log = [
         ("node_started", node),
+        ("hung", {"process": "actor:0", "silent_s": 5.2}),
         ("exited", {"process": "actor:0", "code": -9, "restart_in_s": 1.0}),
         ("restarted", {"process": "actor:0", "restarts": 1}),
         ("node_stopped", {"node": "local"}),
@@ -104,9 +112,12 @@ def test_cluster_log_restarts_outcomes_and_resumed_clock(tmp_path):
     ]
     root = write_run(tmp_path / "c", rows, log)
     s = summarize(root)
-    assert s.status == "finished" and s.sessions == 2 and s.wall_time_s == 7.0
+    assert s.status == "finished" and s.sessions == 2 and s.wall_time_s == 8.0
     assert s.restarts == {"actor:0": 1, "evaluator:0": 1}
-    assert s.exits == {"actor:0": 1, "evaluator:0": 1}
+    assert s.exits == {"actor:0": 1, "evaluator:0": 1} and s.hung == {"actor:0": 1}
+    assert _restarts(s) == (
+        "actor:0 exited 1x (1 hung), restarted 1x, evaluator:0 exited 1x, restarted 1x"
+    )
     assert s.final_eval.score == -20.0 and s.best_eval.updates == 60
     assert s.final_outcomes == {"success": 0.6}
     assert s.drops == {"dropped/gradients": 3.0}  # superseded weights are not drops

@@ -36,3 +36,23 @@ def test_a_stopping_evaluator_scores_a_policy_that_crossed_a_point_first(tiny):
     owner.role.publish_policy()  # the stop comes before the evaluator's next step
     evaluator.finish()
     assert [e.version for e in evaluations.drain()] == [10]
+
+
+def test_the_evaluator_plays_one_episode_per_step_on_the_policy_it_started_with(tiny):
+    cfg = tiny(eval={"interval_updates": 10, "episodes": 3, "best_of": 1})
+    transport = InProcTransport()
+    evaluations = transport.subscribe(Channel.EVAL)
+    evaluator = EvaluatorDriver(cfg, 0, transport)
+    owner = OwnerDriver(cfg, 0, transport)
+    evaluator.step()
+    owner.model.version = 10
+    owner.role.publish_policy()
+    assert evaluator.step() and evaluator.step()  # two of the three episodes
+    owner.model.version = 20
+    owner.role.publish_policy()  # arrives mid-evaluation: scored next, not mixed in
+    assert not evaluations.drain()
+    assert evaluator.step()
+    assert [(e.version, len(e.returns)) for e in evaluations.drain()] == [(10, 3)]
+    evaluator.step()
+    evaluator.finish()  # completes the evaluation of 20 that the stop interrupted
+    assert [(e.version, len(e.returns)) for e in evaluations.drain()] == [(20, 3)]

@@ -27,7 +27,7 @@ def poll_until(s: Supervisor, predicate, timeout: float = 30.0) -> list[Event]:
 
 def test_crash_loop_is_given_up_with_growing_backoff(tmp_path):
     s = Supervisor(max_restarts=3, backoff_s=0.05)
-    s.add("x:0", CRASH, tmp_path / "x.log", essential=False)
+    s.add("x:0", CRASH, tmp_path / "x.log", worker=False)
     s.start_all()
     with pytest.raises(CannotRun, match="x:0 exited with 3 after 3 restarts in a row"):
         poll_until(s, lambda e: False)
@@ -38,7 +38,7 @@ def test_crash_loop_is_given_up_with_growing_backoff(tmp_path):
 def test_healthy_run_resets_the_streak(tmp_path, monkeypatch):
     monkeypatch.setattr(sup, "HEALTHY_S", 0.0)  # every run counts as healthy
     s = Supervisor(max_restarts=1, backoff_s=0.05)
-    child = s.add("x:0", CRASH, tmp_path / "x.log", essential=False)
+    child = s.add("x:0", CRASH, tmp_path / "x.log", worker=False)
     s.start_all()
     events = poll_until(s, lambda e: sum(x.kind == "restarted" for x in e) >= 4)
     exits = [x for x in events if x.kind == "exited"]
@@ -65,7 +65,7 @@ def test_stop_all_stops_in_stages_each_after_the_previous_is_gone(tmp_path):
     s = Supervisor(max_restarts=0, backoff_s=0.05)
     for name in ("router", "owner:0", "actor:0", "evaluator:0", "buffer:0"):
         argv = [sys.executable, "-c", linger, name, str(order)]
-        s.add(name, argv, tmp_path / f"{name}.log", essential=False)
+        s.add(name, argv, tmp_path / f"{name}.log", worker=False)
     s.start_all()
     deadline = time.monotonic() + 30
     while len(list(tmp_path.glob("order.*"))) < 5 and time.monotonic() < deadline:
