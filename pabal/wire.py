@@ -1,7 +1,10 @@
 """The wire format: msgpack envelopes around typed messages. Never pickle.
 
-    {"v": SCHEMA_VERSION, "run": run_id, "from": sender, "seq": n, "type": "Gradients",
+    {"v": SCHEMA_VERSION, "run": run_id, "from": "name#life", "seq": n, "type": "Gradients",
      "body": {field: value, ...}}
+
+"from" names the sending process and its incarnation, "seq" numbers its messages per key from
+0 (`pabal.transport.sequences`).
 
 Arrays travel as {"dtype": "<f4", "shape": [..], "data": raw bytes}. `decode` checks the
 envelope, the type, every field's type, array dtypes, shapes and sizes, and that float arrays
@@ -30,7 +33,9 @@ ALLOWED_DTYPES = {"<f4", "<f8", "|u1", "<i4", "<i8", "|b1"}
 
 
 # Which check refused a message; receivers count each under `wire_error/<reason>`.
-Reason = Literal["unpack", "envelope", "version", "run", "type", "schema", "array", "nonfinite"]
+Reason = Literal[
+    "unpack", "envelope", "version", "run", "type", "schema", "array", "nonfinite", "sequence"
+]
 
 
 class WireError(ValueError):

@@ -5,16 +5,20 @@ Zenoh's threads, so they only copy the payload into a bounded deque; decoding, v
 the roles' work happen in the role's own thread, in `drain` and `pump`.
 
 Every payload that reaches a subscription is accounted for: delivered, `rejected/<channel>`
-(with `wire_error/<reason>`) when it does not decode, `superseded/<channel>` when newer weights
-replace it, or `dropped/<channel>` when the queue's byte bound pushes it out undecoded.
+(with `wire_error/<reason>`) when it does not decode or its sequence number is one no sender
+could have sent (`pabal.transport.sequences`), `superseded/<channel>` when newer weights replace
+it, or `dropped/<channel>` when the queue's byte bound pushes it out undecoded. Messages lost
+before they arrive show as `gaps/<channel>`.
 """
 
 from __future__ import annotations
 
 import json
 import queue
+import secrets
 import sys
 import threading
+import time
 from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
@@ -24,6 +28,7 @@ import zenoh
 from pabal.transport import keys
 from pabal.transport.base import Channel
 from pabal.transport.channels import CHANNELS, DROPPABLE, KEEP_LAST
+from pabal.transport.sequences import SequenceTracker, Verdict
 from pabal.wire import WireError, decode, encode
 
 REQUEST_TIMEOUT_S = 2.0
@@ -32,8 +37,9 @@ REQUEST_TIMEOUT_S = 2.0
 QUEUE_BYTES = 128 << 20
 PAYLOAD_OVERHEAD = 64  # bytes charged per queued payload, so that empty ones are bounded too
 PENDING_QUERIES = 64
-# What `close` reports: inbound messages that did not decode, and those pushed out undecoded.
-INBOUND_LOSSES = ("rejected/", "wire_error/", "dropped/")
+# What `close` reports: inbound messages that did not decode, those pushed out undecoded, and
+# those that never arrived.
+INBOUND_LOSSES = ("rejected/", "wire_error/", "dropped/", "gaps/")
 
 
 def session_config(
@@ -78,11 +84,11 @@ class ZenohSubscription:
         self.expected = CHANNELS[channel].message
         self.run = run
         self.max_bytes = max_bytes
-        self.payloads: deque[bytes] = deque()
+        self.payloads: deque[tuple[str, bytes]] = deque()  # (key, payload)
         self._bytes = 0
         self._lock = threading.Lock()  # Zenoh's thread appends while the role's thread drains
         self._counts = counts
-        self._last_seq: dict[str, int] = {}
+        self._sequences = SequenceTracker()
         self._keep = KEEP_LAST.get(channel)
         self._pushed_out = f"{'superseded' if self._keep else 'dropped'}/{channel.value}"
 
@@ -90,46 +96,49 @@ class ZenohSubscription:
         """Zenoh's thread: copy and enqueue, pushing out the oldest past the byte bound."""
         data = sample.payload.to_bytes()
         with self._lock:
-            self.payloads.append(data)
+            self.payloads.append((str(sample.key_expr), data))
             self._bytes += len(data) + PAYLOAD_OVERHEAD
             while self._bytes > self.max_bytes and len(self.payloads) > 1:
-                self._bytes -= len(self.payloads.popleft()) + PAYLOAD_OVERHEAD
+                self._bytes -= len(self.payloads.popleft()[1]) + PAYLOAD_OVERHEAD
                 self._counts[self._pushed_out] += 1
         self.activity.set()
 
-    def _pop(self) -> bytes | None:
+    def _pop(self) -> tuple[str, bytes] | None:
         with self._lock:
             if not self.payloads:
                 return None
-            data = self.payloads.popleft()
+            key, data = self.payloads.popleft()
             self._bytes -= len(data) + PAYLOAD_OVERHEAD
-            return data
+            return key, data
 
     def drain(self, limit: int | None = None) -> list:
         """Decode what has arrived. Keep-last channels return only their newest messages, but
         decode every payload first, so that each malformed one is counted."""
         out = []
         while limit is None or len(out) < limit:
-            data = self._pop()
-            if data is None:
+            popped = self._pop()
+            if popped is None:
                 break
+            key, data = popped
             try:
                 envelope = decode(data, self.expected, self.run)
+                self._track(key, envelope.sender, envelope.seq)
             except WireError as exc:
                 _count_rejected(self._counts, self.channel, exc)
                 continue
-            self._track(envelope.sender, envelope.seq)
             out.append(envelope.body)
         if self._keep is not None and len(out) > self._keep:
             self._counts[f"superseded/{self.channel.value}"] += len(out) - self._keep
             out = out[-self._keep :]
         return out
 
-    def _track(self, sender: str, seq: int) -> None:
-        last = self._last_seq.get(sender)
-        if last is not None and seq > last + 1:
-            self._counts[f"gaps/{self.channel.value}"] += seq - last - 1
-        self._last_seq[sender] = seq
+    def _track(self, key: str, sender: str, seq: int) -> None:
+        """Count a gap in the sender's sequence; refuse a number it could not have sent."""
+        verdict, missing = self._sequences.check(sender, key, seq, time.monotonic())
+        if verdict is Verdict.GAP:
+            self._counts[f"gaps/{self.channel.value}"] += missing
+        elif verdict is not Verdict.NEXT:
+            raise WireError("sequence", f"{verdict.value} sequence number {seq} from {sender}")
 
 
 class ZenohTransport:
@@ -150,6 +159,8 @@ class ZenohTransport:
         self._locality = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
         self.run = run
         self.sender = sender
+        # On the wire: the name and this session's incarnation, whose sequences start at 0.
+        self.origin = f"{sender}#{secrets.token_hex(4)}"
         self.queue_bytes = queue_bytes
         self.request_timeout_s = request_timeout_s
         self._counts: Counter[str] = Counter()
@@ -187,7 +198,7 @@ class ZenohTransport:
             publisher = self._publisher(key_expr, channel)
             if channel not in DROPPABLE:
                 self._count_unrouted(key_expr, channel, publisher)
-            publisher.put(encode(message, self.run, self.sender, seq))
+            publisher.put(encode(message, self.run, self.origin, seq))
         except zenoh.ZError:
             self._counts[f"send_failed/{channel.value}"] += 1
 
@@ -256,13 +267,13 @@ class ZenohTransport:
         reply = handler(request)
         seq = self._seq[key_expr]
         self._seq[key_expr] += 1
-        query.reply(key_expr, encode(reply, self.run, self.sender, seq))
+        query.reply(key_expr, encode(reply, self.run, self.origin, seq))
 
     def request(self, channel: Channel, index: int, payload: Any) -> Callable[[], Any | None]:
         key_expr = keys.key(self.run, channel, index)
         seq = self._seq[key_expr]
         self._seq[key_expr] += 1
-        data = encode(payload, self.run, self.sender, seq)
+        data = encode(payload, self.run, self.origin, seq)
         try:
             replies = self.session.get(key_expr, payload=data, timeout=self.request_timeout_s)
         except zenoh.ZError:
@@ -302,7 +313,7 @@ class ZenohTransport:
         launcher sends no heartbeat, so this line is its only record of stray traffic."""
         losses = {k: v for k, v in sorted(self._counts.items()) if k.startswith(INBOUND_LOSSES)}
         if losses:
-            line = f"{self.sender}: inbound messages rejected or dropped {json.dumps(losses)}"
+            line = f"{self.sender}: inbound messages rejected, dropped or lost {json.dumps(losses)}"
             print(line, file=sys.stderr, flush=True)
         for declared in self._declared:
             declared.undeclare()

@@ -6,6 +6,11 @@ drop it, and every process subscribed to its key must count it exactly once: as
 `rejected` when it decodes but does not fit (wrong shapes). Workers report their counters in
 heartbeats; the launcher, which sends none, in the line its transport prints on closing.
 
+Well-formed envelopes also carry forged sequence numbers: replays and jumps of 2^40 and 2^62
+are refused (`wire_error/sequence`), never counted as losses, and a plausible jump counts
+exactly the messages it skips as `gaps/<channel>`. On channels whose publishers block, where
+genuine traffic loses nothing, every gap counter must be exactly that.
+
 One case is bounded rather than exact: a well-formed weight broadcast of the wrong shape. Only
 the newest broadcast of a drain reaches the role, so each is either rejected by the role or
 counted as `superseded/<channel>`, a counter it shares with superseded genuine broadcasts.
@@ -42,7 +47,8 @@ from pabal.messages import (
 )
 from pabal.transport import keys
 from pabal.transport.base import Channel
-from pabal.transport.channels import CHANNELS, KEEP_LAST
+from pabal.transport.channels import CHANNELS, DROPPABLE, KEEP_LAST
+from pabal.transport.sequences import SequenceTracker, Verdict
 from pabal.transport.zenoh_transport import session_config
 from pabal.wire import MAX_ARRAY_BYTES, WIRE_TYPES, WireError, decode, encode
 
@@ -69,6 +75,8 @@ PROCESSES = [p for p in WORKERS if p != HOSTED]
 BATCH_KEY = keys.key(RUN, Channel.BATCH, 0)
 QUERY_WINDOW = 16  # outstanding batch queries, well under the buffer's PENDING_QUERIES
 COUNTED = ("rejected/", "wire_error/", "dropped/")
+# Channels whose publishers block: genuine traffic leaves no gap in their sequences.
+LOSSLESS_GAPS = tuple(f"gaps/{c.value}" for c in Channel if c not in DROPPABLE)
 # Roles whose `rejected` counts every misfit they receive (they have no keep-last channel).
 ROLE_EXACT = {("buffer", 0), ("owner", 0)}
 
@@ -181,23 +189,45 @@ def too_large() -> bytes:
     return msgpack.packb(envelope)
 
 
+# Forged sequence numbers, after a first message at 0: a plausible jump (4 lost), two that no
+# sender could make, and (in every later round) replays of all of them.
+FORGED_SEQS = (5, 2**40, 2**62)
+
+
+def forged(channel: Channel) -> list[bytes]:
+    """Well-formed envelopes from "evil": misfits where the channel has them (so that nothing
+    that gets through trains anyone), the harmless example elsewhere, at seq 0 then
+    FORGED_SEQS."""
+    bodies = MISFITS.get(channel, [EXAMPLES[channel]])
+    out = [encode(m, RUN, "evil", 0) for m in bodies]
+    return out + [encode(bodies[0], RUN, "evil", seq) for seq in FORGED_SEQS]
+
+
 def storm(rng: np.random.Generator, total: int) -> list[tuple[str, bytes]]:
-    """`total` (key, payload) pairs: rounds of every kind of damage on every key, and misfits."""
+    """`total` (key, payload) pairs: rounds of every kind of damage on every key, misfits and
+    forged sequence numbers."""
     plan = [(keys.key(RUN, Channel.TRANSITIONS, 0), too_large())]
     while len(plan) < total:
         for key, (channel, _) in HEARD_BY.items():
             plan += [(key, p) for p in damaged(rng, channel)]
-            plan += [(key, encode(m, RUN, "evil", 0)) for m in MISFITS.get(channel, ())]
+            plan += [(key, p) for p in forged(channel)]
     return plan[:total]
 
 
-def reason(payload: bytes, channel: Channel) -> str | None:
-    """Why the wire refuses `payload` on `channel`, or None when it decodes (a misfit)."""
+def reason(
+    payload: bytes, key: str, channel: Channel, sequences: SequenceTracker
+) -> tuple[str | None, int]:
+    """Why a subscriber with `sequences` refuses `payload` on `key` (None when it delivers it),
+    and the messages a gap in its sequence number says were lost. Queries (the batch key) are
+    answered, not sequenced."""
     try:
-        decode(payload, CHANNELS[channel].message, RUN)
+        envelope = decode(payload, CHANNELS[channel].message, RUN)
     except WireError as exc:
-        return exc.reason
-    return None
+        return exc.reason, 0
+    if key == BATCH_KEY:
+        return None, 0
+    verdict, missing = sequences.check(envelope.sender, key, envelope.seq, now=0.0)
+    return (None, missing) if verdict in (Verdict.NEXT, Verdict.GAP) else ("sequence", 0)
 
 
 Bounded = Counter[tuple[Proc, Channel]]
@@ -207,26 +237,32 @@ def account(plan: list[tuple[str, bytes]]) -> tuple[dict[Proc, Counter[str]], Bo
     """What each process must count: exactly, and misfit weights by process and channel."""
     exact: dict[Proc, Counter[str]] = {p: Counter() for p in [*WORKERS, LAUNCHER]}
     bounded: Bounded = Counter()
+    sequences = {p: SequenceTracker() for p in exact}
     for key, payload in plan:
         channel, procs = HEARD_BY[key]
-        why = reason(payload, channel)
-        assert why is not None or channel in MISFITS, (key, payload)
         for proc in procs:
+            why, lost = reason(payload, key, channel, sequences[proc])
+            if lost and channel not in DROPPABLE:
+                exact[proc][f"gaps/{channel.value}"] += lost
             if why is not None:
                 exact[proc].update([f"rejected/{channel.value}", f"wire_error/{why}"])
             elif channel in KEEP_LAST:
                 bounded[(proc, channel)] += 1
-            else:
+            elif channel in MISFITS:
                 exact[proc]["rejected"] += 1
     return exact, bounded
 
 
 def tally(counters: dict[str, float], role_rejected: bool) -> Counter[str]:
     """The counters `account` predicts, as a process reports them."""
-    out = Counter({k: int(v) for k, v in counters.items() if k.startswith(COUNTED) and v})
+    out = Counter({k: int(v) for k, v in counters.items() if exactly_counted(k) and v})
     if role_rejected and counters.get("rejected"):
         out["rejected"] = int(counters["rejected"])
     return out
+
+
+def exactly_counted(name: str) -> bool:
+    return name.startswith(COUNTED) or name in LOSSLESS_GAPS
 
 
 def publish(session: zenoh.Session, plan: list[tuple[str, bytes]]) -> None:
@@ -264,7 +300,8 @@ def counted_as_expected(beats: dict, exact: dict[Proc, Counter[str]]) -> bool:
 
 def launcher_counts(out: str) -> Counter[str]:
     match = re.search(r"^launcher-\S+: .*?(\{.*\})$", out, re.MULTILINE)
-    return Counter(json.loads(match.group(1)) if match else {})
+    counts = json.loads(match.group(1)) if match else {}
+    return Counter({k: v for k, v in counts.items() if exactly_counted(k)})
 
 
 def updates(beats: dict) -> float:
@@ -302,6 +339,8 @@ def test_malformed_message_storm_is_counted_exactly(tmp_path):
         assert all(hb.pid == before[k].pid and hb.restarts == 0 for k, hb in after.items())
         for p in WORKERS:
             assert tally(after[p].counters, p in ROLE_EXACT) == exact[p], p
+            gaps = {k: v for k, v in after[p].counters.items() if k.startswith("gaps/")}
+            assert all(v < 2**20 for v in gaps.values()), (p, gaps)  # no forged jump counted
         for (p, channel), n in bounded.items():  # rejected by the role or superseded
             c = after[p].counters
             superseded = c.get(f"superseded/{channel.value}", 0)
