@@ -264,11 +264,32 @@ class NodeConfig(Strict):
 
 
 class TlsConfig(Strict):
-    """Mutual TLS between every process and the router (certificates: deploy/make-certs.sh)."""
+    """Mutual TLS between every process and the router (certificates: deploy/make-certs.sh).
+
+    With `{role}` in `cert` and `key` each process presents its own identity's certificate
+    (owner, learner, ..., launcher, monitor, router) and the router allows each only its own
+    channels (`pabal.transport.acl`); without it every process presents the same one."""
 
     ca: Path
     cert: Path
     key: Path
+
+    @model_validator(mode="after")
+    def _both_or_neither_per_role(self) -> TlsConfig:
+        if ("{role}" in str(self.cert)) != ("{role}" in str(self.key)):
+            raise ValueError("cert and key must both name {role}, or neither")
+        return self
+
+    @property
+    def per_role(self) -> bool:
+        return "{role}" in str(self.cert)
+
+    def files(self, identity: str) -> tuple[Path, Path]:
+        """The certificate and key that `identity` presents."""
+        return (
+            Path(str(self.cert).replace("{role}", identity)),
+            Path(str(self.key).replace("{role}", identity)),
+        )
 
 
 class ClusterConfig(Strict):

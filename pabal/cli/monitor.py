@@ -185,7 +185,7 @@ def _live(args: argparse.Namespace) -> int:
     if cfg is not None and run == cfg.run.name:
         for ev in eval_history(cfg.run.dir / cfg.run.name):
             tracker.observe_eval(ev, None)
-    tls = live.tls_settings(cfg) if cfg is not None else None
+    tls = live.monitor_tls(cfg) if cfg is not None else None
     connect_timeout = args.wait if args.once else 2.0
     source = live.ZenohSource(run, endpoints, tls, connect_timeout_s=connect_timeout)
     console = Console()

@@ -23,24 +23,17 @@ from pabal.monitor.state import Limits, Link, Snapshot, Tracker, changes
 from pabal.monitor.view import ascii_only, render
 from pabal.transport import keys
 from pabal.transport.base import Channel
-from pabal.transport.zenoh_transport import ZenohTransport, session_config
+from pabal.transport.zenoh_transport import ZenohTransport, session_config, tls_settings
 
 POLL_S = 0.25  # how often queues are drained, so a heartbeat's age is right to a quarter second
 RETRY_S = 3.0  # between attempts to reach a router that did not answer
 EVENTS_SHOWN = 5
 
 
-def tls_settings(cfg: TrainConfig) -> dict[str, Any] | None:
-    """The same mutual-TLS settings the run's processes use (see `cluster.tls`)."""
+def monitor_tls(cfg: TrainConfig) -> dict[str, Any] | None:
+    """The run's mutual-TLS settings, with the monitor's certificate (see `cluster.tls`)."""
     tls = cfg.cluster.tls
-    if tls is None:
-        return None
-    return {
-        "root_ca_certificate": str(tls.ca),
-        "connect_certificate": str(tls.cert),
-        "connect_private_key": str(tls.key),
-        "enable_mtls": True,
-    }
+    return None if tls is None else tls_settings(tls, "monitor")
 
 
 class ZenohSource:

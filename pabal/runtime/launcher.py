@@ -156,33 +156,19 @@ class Launcher:
     def _add_processes(self) -> None:
         logs = self.run_dir.root / "logs"
         if self.leader:
-            argv = python_module("pabal.runtime.router", *self._router_args())
+            argv = python_module("pabal.runtime.router", "--config", str(self.config_path))
             self.supervisor.add("router", argv, logs / "router.log", worker=False)
         for procs in processes(placement(self.cfg)[self.node]):
             argv = worker_argv(self.config_path, procs)
             name = process_name(procs)
             self.supervisor.add(name, argv, logs / f"{name.replace(':', '-')}.log")
 
-    def _router_args(self) -> list[str]:
-        args = [a for ep in self.cfg.cluster.listen for a in ("--listen", ep)]
-        tls = self.cfg.cluster.tls
-        if tls is not None:
-            args += [
-                "--tls-ca",
-                str(tls.ca),
-                "--tls-cert",
-                str(tls.cert),
-                "--tls-key",
-                str(tls.key),
-            ]
-        return args
-
     def run(self) -> int:
         self._stop = StopRequest()
         self._add_processes()
         self.supervisor.start_all()
         try:
-            transport = client_transport(self.cfg, f"launcher-{self.node}")
+            transport = client_transport(self.cfg, f"launcher-{self.node}", "launcher")
         except zenoh.ZError:  # no router within the connect timeout: stop what was started
             self.supervisor.stop_all(self.cfg.cluster.shutdown_timeout_s)
             where = ", ".join(self.cfg.cluster.endpoints)

@@ -21,23 +21,19 @@ from pabal.runtime.signals import StopRequest
 from pabal.runtime.telemetry import Heartbeater
 from pabal.transport.base import Channel
 from pabal.transport.hosted import HostedTransport
-from pabal.transport.zenoh_transport import ZenohTransport, session_config
+from pabal.transport.zenoh_transport import ZenohTransport, session_config, tls_settings
 
 # An idle process wakes when anything arrives, and at least this often.
 IDLE_WAIT_S = 0.05
 
 
-def client_transport(cfg: TrainConfig, sender: str, remote_only: bool = False) -> ZenohTransport:
-    """A Zenoh client session to the run's router, under the run's key prefix."""
+def client_transport(
+    cfg: TrainConfig, sender: str, identity: str, remote_only: bool = False
+) -> ZenohTransport:
+    """A Zenoh client session to the run's router, under the run's key prefix, presenting
+    `identity`'s certificate when the cluster uses TLS."""
     c = cfg.cluster
-    tls = None
-    if c.tls is not None:
-        tls = {
-            "root_ca_certificate": str(c.tls.ca),
-            "connect_certificate": str(c.tls.cert),
-            "connect_private_key": str(c.tls.key),
-            "enable_mtls": True,
-        }
+    tls = tls_settings(c.tls, identity) if c.tls is not None else None
     conf = session_config("client", connect=c.endpoints, tls=tls)
     return ZenohTransport(conf, run=cfg.run.name, sender=sender, remote_only=remote_only)
 
@@ -46,7 +42,7 @@ def serve(cfg: TrainConfig, procs: list[tuple[str, int]], restarts: int) -> int:
     stop = StopRequest()
     launcher = os.getppid()
     name = f"{procs[0][0]}-{procs[0][1]}"
-    session = client_transport(cfg, name, remote_only=len(procs) > 1)
+    session = client_transport(cfg, name, procs[0][0], remote_only=len(procs) > 1)
     transport = HostedTransport(session) if len(procs) > 1 else session
     control = transport.subscribe(Channel.CONTROL)
     # The process's transport counters go with its first role's heartbeats only.

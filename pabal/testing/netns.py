@@ -49,9 +49,17 @@ EXIT_CANNOT_RUN = 77
 PROBE_INTERVAL_S = 0.5
 # Each way in is given this long (a member's certificate, longer: it gets in at once).
 REFUSAL_TIMEOUT_MS, MEMBER_TIMEOUT_MS = 1500, 10_000
-# How the stranger tries to join (each must be refused), then with a member's certificate (let
-# in), which shows that the router was listening all along.
-JOIN_ATTEMPTS = ("a certificate from another CA", "no certificate", "no TLS", "our certificate")
+# How the stranger tries to join (each must be refused), then with an actor's certificate (let
+# in, which shows that the router was listening all along, but allowed to send only what an
+# actor sends).
+JOIN_ATTEMPTS = (
+    "a certificate from another CA",
+    "no certificate",
+    "no TLS",
+    "an actor's certificate",
+)
+# What the actor's certificate tries to send: channels only the owner and launcher send.
+FORGED = ("control", "policy", "weights")
 MEMBER = JOIN_ATTEMPTS[-1]
 UNBOUNDED_UPDATES = 10**9
 EXIT_INTERRUPTED = 130  # pabal-launch after SIGINT, with a final checkpoint
@@ -144,13 +152,13 @@ def tls_files(certs: Path) -> dict[str, str]:
     """The `cluster.tls` section for a directory written by deploy/make-certs.sh."""
     return {
         "ca": str(certs / "ca.pem"),
-        "cert": str(certs / "node.pem"),
-        "key": str(certs / "node.key"),
+        "cert": str(certs / "{role}.pem"),
+        "key": str(certs / "{role}.key"),
     }
 
 
 def make_certs(out: Path) -> Path:
-    """A CA and a node certificate valid for the leader's address, in `out`."""
+    """A CA and a certificate per identity valid for the leader's address, in `out`."""
     if shutil.which("openssl") is None:
         raise NetnsUnavailable("--tls needs openssl to make certificates")
     subprocess.run([str(MAKE_CERTS), str(out), f"{SUBNET}.1"], check=True, capture_output=True)
@@ -424,26 +432,28 @@ def _final_checkpoint(directory: Path) -> int | None:
         return None
 
 
-def _client_tls(ca: Path, certs: Path | None) -> dict[str, Any]:
-    """Zenoh's TLS settings for a client that trusts `ca` and shows the certificate in `certs`."""
+def _client_tls(ca: Path, certs: Path | None, identity: str = "monitor") -> dict[str, Any]:
+    """Zenoh's TLS settings for a client that trusts `ca` and shows `identity`'s certificate
+    from `certs`."""
     if certs is None:
         return {"root_ca_certificate": str(ca)}
     return {
         "root_ca_certificate": str(ca),
         "enable_mtls": True,
-        "connect_certificate": str(certs / "node.pem"),
-        "connect_private_key": str(certs / "node.key"),
+        "connect_certificate": str(certs / f"{identity}.pem"),
+        "connect_private_key": str(certs / f"{identity}.key"),
     }
 
 
 def stranger(address: str, certs: Path, rogue: Path) -> None:
     """Try to join the run in each of JOIN_ATTEMPTS' ways; print one JSON line per attempt.
-    A stranger let in publishes on the run's control key, where every process would count
-    the message as rejected."""
+    A stranger let in publishes garbage on FORGED's keys, where any process that heard it would
+    count it as rejected."""
     import zenoh
 
     from pabal.transport import keys
     from pabal.transport.base import Channel
+    from pabal.transport.channels import CHANNELS
     from pabal.transport.zenoh_transport import session_config
 
     ca = certs / "ca.pem"  # the cluster's CA certificate is public; its key is not
@@ -451,7 +461,7 @@ def stranger(address: str, certs: Path, rogue: Path) -> None:
         (f"tls/{address}", _client_tls(ca, rogue)),
         (f"tls/{address}", _client_tls(ca, None)),
         (f"tcp/{address}", None),
-        (f"tls/{address}", _client_tls(ca, certs)),
+        (f"tls/{address}", _client_tls(ca, certs, "actor")),
     ]
     for attempt, (endpoint, tls) in zip(JOIN_ATTEMPTS, ways, strict=True):
         timeout_ms = MEMBER_TIMEOUT_MS if attempt == MEMBER else REFUSAL_TIMEOUT_MS
@@ -461,9 +471,12 @@ def stranger(address: str, certs: Path, rogue: Path) -> None:
         except zenoh.ZError as exc:
             outcome = f"refused ({str(exc).split(' at ')[0]})"
         else:
-            if attempt != MEMBER:
-                session.put(keys.key(RUN_NAME, Channel.CONTROL), b"stranger")
-                time.sleep(1.0)
+            time.sleep(1.0)  # the router has the session's declarations
+            for name in FORGED:
+                channel = Channel(name)
+                index = 0 if CHANNELS[channel].addressed else None
+                session.put(keys.key(RUN_NAME, channel, index), b"stranger")
+            time.sleep(1.0)
             session.close()
             outcome = "joined"
         print(json.dumps({"attempt": attempt, "outcome": outcome}), flush=True)

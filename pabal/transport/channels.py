@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from pabal import messages
+from pabal.config import ROLES
 
 
 class Channel(StrEnum):
@@ -27,47 +28,67 @@ class Channel(StrEnum):
     CONTROL = "control"
 
 
+# Who takes part, by process identity: the roles, each node's launcher and pabal-monitor. The
+# router's access control (`pabal.transport.acl`) is derived from the table below.
+IDENTITIES = (*ROLES, "launcher", "monitor")
+
+
 @dataclass(frozen=True)
 class ChannelSpec:
-    """What a channel carries and how it may be delivered."""
+    """What a channel carries, who sends and receives it, and how it may be delivered."""
 
-    route: str  # sender -> receivers, for people
+    senders: tuple[str, ...]  # for a request (query) channel: who asks
+    receivers: tuple[str, ...]  # for a request channel: who answers
     message: type  # what receivers decode against; anything else is rejected
     reply: type | None = None  # a request answered with this (query), not pub/sub
     addressed: bool = False  # one key per receiving instance (buffer i, group g), not a broadcast
     keep_last: int | None = None  # only the newest n matter: older ones are superseded
     droppable: bool = False  # may be dropped under congestion; otherwise publishers block
 
+    @property
+    def route(self) -> str:
+        """For people: "actor -> buffer"."""
+        return f"{', '.join(self.senders)} -> {', '.join(self.receivers)}"
+
 
 CHANNELS: dict[Channel, ChannelSpec] = {
-    Channel.TRANSITIONS: ChannelSpec("actor -> buffer i", messages.TransitionChunk, addressed=True),
-    Channel.BATCH: ChannelSpec(
-        "learner -> buffer i", messages.BatchRequest, reply=messages.BatchReply, addressed=True
+    Channel.TRANSITIONS: ChannelSpec(
+        ("actor",), ("buffer",), messages.TransitionChunk, addressed=True
     ),
-    Channel.GRADIENTS: ChannelSpec("learners -> parameter owner", messages.Gradients),
+    Channel.BATCH: ChannelSpec(
+        ("learner",),
+        ("buffer",),
+        messages.BatchRequest,
+        reply=messages.BatchReply,
+        addressed=True,
+    ),
+    Channel.GRADIENTS: ChannelSpec(("learner",), ("owner",), messages.Gradients),
     # Addressed to a learner group (pabal/roles/rounds.py): a sync version goes to the group
     # it lets compute a new round, so each learner decodes only the versions it computes on.
     Channel.WEIGHTS: ChannelSpec(
-        "parameter owner -> learner group g (all weight groups)",
+        ("owner",),
+        ("learner",),
         messages.WeightsMessage,
         addressed=True,
         keep_last=1,
         droppable=True,
     ),
+    # The policy alone, for actors and the evaluator.
     Channel.POLICY: ChannelSpec(
-        "parameter owner -> actors, evaluator (policy only)",
+        ("owner",),
+        ("actor", "evaluator"),
         messages.WeightsMessage,
         keep_last=1,
         droppable=True,
     ),
-    Channel.EPISODES: ChannelSpec("actors -> launcher, monitor", messages.EpisodeMessage),
-    Channel.EVAL: ChannelSpec("evaluator -> launcher, monitor", messages.EvalMessage),
+    Channel.EPISODES: ChannelSpec(("actor",), ("launcher", "monitor"), messages.EpisodeMessage),
+    Channel.EVAL: ChannelSpec(("evaluator",), ("launcher", "monitor"), messages.EvalMessage),
     # Sent on every change and again every FLOW_INTERVAL_S, so a lost one is soon repeated.
-    Channel.FLOW: ChannelSpec("buffers -> actors", messages.FlowMessage, droppable=True),
+    Channel.FLOW: ChannelSpec(("buffer",), ("actor",), messages.FlowMessage, droppable=True),
     Channel.HEARTBEAT: ChannelSpec(
-        "every process -> launcher, monitor", messages.Heartbeat, droppable=True
+        ROLES, ("launcher", "monitor"), messages.Heartbeat, droppable=True
     ),
-    Channel.CONTROL: ChannelSpec("launcher -> every process", messages.Control),
+    Channel.CONTROL: ChannelSpec(("launcher",), (*ROLES, "launcher"), messages.Control),
 }
 
 KEEP_LAST: dict[Channel, int] = {

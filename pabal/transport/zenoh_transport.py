@@ -25,6 +25,7 @@ from typing import Any
 
 import zenoh
 
+from pabal.config import TlsConfig
 from pabal.transport import keys
 from pabal.transport.base import Channel
 from pabal.transport.channels import CHANNELS, DROPPABLE, KEEP_LAST
@@ -42,12 +43,27 @@ PENDING_QUERIES = 64
 INBOUND_LOSSES = ("rejected/", "wire_error/", "dropped/", "gaps/")
 
 
+def tls_settings(tls: TlsConfig, identity: str, listen: bool = False) -> dict[str, Any]:
+    """Zenoh's mutual-TLS settings for a process of `identity` (the router also listens)."""
+    cert, key = (str(f) for f in tls.files(identity))
+    settings = {
+        "root_ca_certificate": str(tls.ca),
+        "connect_certificate": cert,
+        "connect_private_key": key,
+        "enable_mtls": True,
+    }
+    if listen:
+        settings |= {"listen_certificate": cert, "listen_private_key": key}
+    return settings
+
+
 def session_config(
     mode: str,
     connect: list[str] = (),
     listen: list[str] = (),
     connect_timeout_ms: int = 30_000,
-    tls: dict[str, str] | None = None,
+    tls: dict[str, Any] | None = None,
+    access_control: dict[str, Any] | None = None,
 ) -> zenoh.Config:
     """A Zenoh config with multicast scouting off: peers meet only through named endpoints."""
     conf = zenoh.Config()
@@ -60,6 +76,8 @@ def session_config(
         conf.insert_json5("connect/exit_on_failure", "false")
     if tls:
         conf.insert_json5("transport/link/tls", json.dumps(tls))
+    if access_control:
+        conf.insert_json5("access_control", json.dumps(access_control))
     return conf
 
 

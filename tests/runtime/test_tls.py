@@ -1,8 +1,8 @@
-"""Mutual TLS: a cluster trains over tls/ endpoints; a peer without our certificate cannot join."""
+"""Mutual TLS with per-role certificates: a cluster trains over tls/ endpoints; a peer without
+our CA's certificate cannot join; one with an actor's certificate cannot publish weights."""
 
 from __future__ import annotations
 
-import json
 import shutil
 import signal
 import subprocess
@@ -12,12 +12,17 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from pabal.config import TlsConfig
 from pabal.testing.ports import free_port
+from pabal.transport import keys
+from pabal.transport.base import Channel
+from pabal.transport.zenoh_transport import ZenohTransport, session_config, tls_settings
 
 from .test_cluster import cluster_file, launch
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]
+RUN = "c"
 
 
 @pytest.fixture(scope="module")
@@ -35,55 +40,84 @@ def certs(tmp_path_factory):
     return ours, rogue
 
 
-def tls_client(endpoint: str, certs: Path, ca: Path) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("connect/timeout_ms", "3000")
-    tls = {
-        "root_ca_certificate": str(ca / "ca.pem"),
-        "enable_mtls": True,
-        "connect_certificate": str(certs / "node.pem"),
-        "connect_private_key": str(certs / "node.key"),
-    }
-    conf.insert_json5("transport/link/tls", json.dumps(tls))
-    return zenoh.open(conf)
+def per_role(certs: Path) -> TlsConfig:
+    return TlsConfig(ca=certs / "ca.pem", cert=certs / "{role}.pem", key=certs / "{role}.key")
 
 
-def test_tls_cluster_trains_and_refuses_strangers(tmp_path, certs):
+def tls_client(endpoint: str, certs: Path, ca: Path, identity: str) -> zenoh.Session:
+    tls = tls_settings(per_role(certs).model_copy(update={"ca": ca / "ca.pem"}), identity)
+    return zenoh.open(session_config("client", [endpoint], connect_timeout_ms=3000, tls=tls))
+
+
+def connect_when_up(endpoint: str, certs: Path, identity: str) -> zenoh.Session:
+    deadline = time.monotonic() + 60
+    while True:  # wait for the router
+        try:
+            return tls_client(endpoint, certs, certs, identity)
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.5)
+
+
+def tls_heartbeats(endpoint: str, certs: Path, seconds: float) -> dict:
+    """The latest heartbeat of every process, heard with the monitor's certificate."""
+    conf = session_config("client", [endpoint], tls=tls_settings(per_role(certs), "monitor"))
+    t = ZenohTransport(conf, run=RUN, sender="probe")
+    sub = t.subscribe_key(keys.all_heartbeats(RUN), Channel.HEARTBEAT)
+    time.sleep(seconds)
+    latest = {(hb.role, hb.index): hb for hb in sub.drain()}
+    t.close()
+    return latest
+
+
+def rejected(counters: dict[str, float]) -> dict[str, float]:
+    return {k: v for k, v in counters.items() if k.startswith("rejected/") and v}
+
+
+PROCESSES = [("owner", 0), ("learner", 1), ("actor", 0), ("evaluator", 0), ("buffer", 0)]
+
+
+def counted(beats: dict) -> bool:
+    """Every process heard from, and the buffer has counted the actor's garbage."""
+    return set(PROCESSES) <= set(beats) and bool(rejected(beats[("buffer", 0)].counters))
+
+
+def test_tls_cluster_trains_and_refuses_strangers_and_forgers(tmp_path, certs):
     ours, rogue = certs
     port = free_port()
     endpoint = f"tls/localhost:{port}"
-    tls = {
-        "ca": str(ours / "ca.pem"),
-        "cert": str(ours / "node.pem"),
-        "key": str(ours / "node.key"),
-    }
-    path, _ = cluster_file(tmp_path, updates=150, cluster={"listen": [endpoint], "tls": tls})
+    tls = {k: str(v) for k, v in per_role(ours).model_dump().items()}
+    path, _ = cluster_file(
+        tmp_path, updates=600, cluster={"listen": [endpoint], "tls": tls}, topology={"learners": 2}
+    )
     proc = launch(path)
     try:
-        member = None
-        deadline = time.monotonic() + 60
-        while member is None and time.monotonic() < deadline:  # wait for the router
-            try:
-                member = tls_client(endpoint, ours, ours)  # our CA, our certificate: accepted
-            except zenoh.ZError:
-                time.sleep(0.5)
-        assert member is not None, "a member with our certificate could not connect"
-        member.close()
+        connect_when_up(endpoint, ours, "monitor").close()  # our CA and certificate: accepted
         with pytest.raises(zenoh.ZError):
-            tls_client(endpoint, rogue, ours)  # a certificate from another CA
-        plain = zenoh.Config()
-        plain.insert_json5("mode", '"client"')
-        plain.insert_json5("connect/endpoints", json.dumps([f"tcp/localhost:{port}"]))
-        plain.insert_json5("connect/timeout_ms", "2000")
+            tls_client(endpoint, rogue, ours, "actor")  # a certificate from another CA
+        plain = session_config("client", [f"tcp/localhost:{port}"], connect_timeout_ms=2000)
         with pytest.raises(zenoh.ZError):
             zenoh.open(plain)  # no TLS at all
+        # An actor's certificate: what it may send gets through (garbage on the transitions
+        # key, counted by the buffer); weights, policy and gradients are dropped by the router.
+        actor = tls_client(endpoint, ours, ours, "actor")
+        owned = [(Channel.WEIGHTS, 1), (Channel.POLICY, None), (Channel.GRADIENTS, None)]
+        time.sleep(1.0)  # the router has the declarations before anything is put
+        for channel, index in [(Channel.TRANSITIONS, 0), *owned]:
+            actor.put(keys.key(RUN, channel, index), b"forged")
+        deadline = time.monotonic() + 30
+        beats = tls_heartbeats(endpoint, ours, 2.0)
+        while not counted(beats) and time.monotonic() < deadline:
+            beats = tls_heartbeats(endpoint, ours, 2.0)
+        actor.close()
         out, _ = proc.communicate(timeout=240)
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
             proc.communicate(timeout=60)
     assert proc.returncode == 0, out
+    assert rejected(beats[("buffer", 0)].counters) == {"rejected/transitions": 1}
+    for process in PROCESSES[:-1]:
+        assert not rejected(beats[process].counters), (process, beats[process].counters)
     assert "learner/critic_loss" in (tmp_path / "runs" / "c" / "metrics.csv").read_text()
