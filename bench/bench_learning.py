@@ -7,7 +7,8 @@ the default 6/4/6 cluster, for the same number of updates and several seeds.
 
 Each run is `pabal-launch CONFIG --set ...` (so what is measured is what a user runs), one after
 another; a finished run is reused when the command is repeated with the same --out. Prints the
-evaluation curves side by side (mean over seeds, sd in brackets), then per mode the final score,
+evaluation curves side by side (mean over seeds, sd in brackets; with the merge env also the
+validation success rate, per seed too), then per mode the final score,
 its difference from and ratio to single mode's (scores are returns: with negative ones
 a ratio below 1 is better), updates per second (wall clock of the whole run, start-up
 included) and from the first evaluation on (start-up and warm-up left out), each with its
@@ -91,6 +92,27 @@ def fmt(values: list[float]) -> str:
     return f"{statistics.fmean(values):.0f} ({sd:.0f})"
 
 
+Curve = dict[int, float]
+
+
+def success_curve(run_dir: Path, interval: int) -> Curve:
+    """Validation success (%) per evaluation point; empty for envs without outcomes."""
+    name = metrics.outcome_rate("success")
+    rows = [r for r in read_rows(run_dir) if r.name == name]
+    return {r.updates // interval * interval: 100 * r.value for r in rows}
+
+
+def table(title: str, curves: dict[str, list[Curve]]) -> None:
+    """One row per evaluation point, one column per mode: mean over seeds (sd)."""
+    points = sorted({u for per in curves.values() for c in per for u in c})
+    print(f"| {title} | " + " | ".join(curves) + " |")
+    print("|---" * (len(curves) + 1) + "|")
+    for u in points:
+        cells = [fmt([c[u] for c in curves[m] if u in c]) for m in curves]
+        print(f"| {u} | " + " | ".join(cells) + " |")
+    print()
+
+
 def report(runs: dict[str, list[Path]], interval: int) -> None:
     # A cluster's evaluator starts on the first version past each interval: 1,000 and 1,002
     # are the same evaluation point.
@@ -101,13 +123,15 @@ def report(runs: dict[str, list[Path]], interval: int) -> None:
         ]
         for m, rs in runs.items()
     }
-    points = sorted({u for per in curves.values() for c in per for u in c})
-    print("| updates | " + " | ".join(runs) + " |")
-    print("|---" * (len(runs) + 1) + "|")
-    for u in points:
-        cells = [fmt([c[u] for c in curves[m] if u in c]) for m in runs]
-        print(f"| {u} | " + " | ".join(cells) + " |")
-    print()
+    table("updates: score", curves)
+    successes = {m: [success_curve(r, interval) for r in rs] for m, rs in runs.items()}
+    if any(c for per in successes.values() for c in per):
+        table("updates: success %", successes)
+        print("per seed, success % at each point:")
+        for m, per in successes.items():
+            for seed, c in enumerate(per):
+                print(f"  {m} run {seed}: " + " ".join(f"{c[u]:.0f}" for u in sorted(c)))
+        print()
     print(
         "| mode | final score | - single | / single | updates/s | / single "
         "| after first eval | / single | stale dropped |"
