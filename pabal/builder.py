@@ -129,15 +129,32 @@ def build_demonstrator(entry_point: str | None) -> Demonstrator | None:
 
 
 def build_buffer(
-    cfg: TrainConfig, index: int, env: gym.Env, transport: Transport, num_buffers: int
+    cfg: TrainConfig,
+    index: int,
+    env: gym.Env,
+    transport: Transport,
+    num_buffers: int,
+    num_actors: int = 1,
 ) -> BufferRole:
     obs_dim, low, _ = space_dims(env)
     b = cfg.buffer
     replay = ReplayBuffer(max(b.capacity // num_buffers, 1), obs_dim, low.size)
     limiter = SampleToInsertRatio(
-        b.samples_per_insert, max(b.min_fill // num_buffers, 1), b.ratio_tolerance / num_buffers
+        b.samples_per_insert,
+        max(b.min_fill // num_buffers, 1),
+        shard_tolerance(cfg, num_buffers, num_actors),
     )
     return BufferRole(index, replay, limiter, transport, seed=cfg.run.seed + 2000 * (index + 1))
+
+
+def shard_tolerance(cfg: TrainConfig, num_buffers: int, num_actors: int) -> float:
+    """A shard's share of `buffer.ratio_tolerance`, raised to room for two chunks in flight per
+    actor: the insert credit actors share (`FlowMessage`) then never leaves them idle."""
+    b, share = cfg.buffer, cfg.buffer.ratio_tolerance / num_buffers
+    if b.samples_per_insert is None:
+        return share
+    in_flight = 2 * num_actors * cfg.actor.chunk_size / num_buffers
+    return max(share, b.samples_per_insert * in_flight)
 
 
 def build_learner(

@@ -101,7 +101,8 @@ class BufferConfig(Strict):
     # Sampled transitions per inserted transition (Reverb's SampleToInsertRatio); with batch
     # 256 and one update per env step this is 256. None disables the limiter.
     samples_per_insert: float | None = Field(default=256.0, gt=0)
-    # How far (in sampled transitions) the ratio may drift before a side is blocked.
+    # How far (in sampled transitions) the ratio may drift before a side is blocked; split over
+    # the buffers, each raised to room for two chunks in flight per actor (builder.shard_tolerance).
     ratio_tolerance: float = Field(default=25_600.0, gt=0)
 
     @model_validator(mode="after")

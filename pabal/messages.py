@@ -135,11 +135,14 @@ class BatchReply:
 
 @dataclass(frozen=True)
 class FlowMessage:
-    """A buffer's replay-ratio state: whether it takes inserts now. Actors pause while no
-    buffer does, and start acting only once a buffer has said it listens."""
+    """A buffer's replay-ratio state: how many more transitions it takes now before inserts
+    would run ahead of sampling by more than the tolerance. Each actor may send a buffer its
+    share of that credit and then waits for the next message, so that actors can run ahead of
+    a slow (or starved) buffer by at most that credit; they start acting only once a buffer has
+    said it listens."""
 
     buffer: int
-    accepting: bool
+    credit: int
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ import pytest
 
 from pabal.messages import BatchRequest, TransitionChunk
 from pabal.replay import ReplayBuffer
-from pabal.roles.buffer import BufferRole, SampleToInsertRatio
+from pabal.roles.buffer import UNLIMITED, BufferRole, SampleToInsertRatio
 from pabal.transport.inproc import InProcTransport
 
 
@@ -81,14 +81,17 @@ def test_ratio_limiter_tracks_samples_per_insert():
     assert limiter.can_sample(inserted=10, sampled=0, n=8)  # tolerance allows a small lead
     assert not limiter.can_sample(inserted=10, sampled=0, n=9)
     assert limiter.can_sample(inserted=12, sampled=8, n=8)  # 2 inserts earn 8 samples
-    assert limiter.can_insert(inserted=12, sampled=0)
-    assert not limiter.can_insert(inserted=13, sampled=0)  # 12 samples owed > tolerance 8
+    assert limiter.insert_credit(inserted=0, sampled=0) == 12  # 10 to the minimum, 2 of slack
+    assert limiter.insert_credit(inserted=12, sampled=0) == 0  # 8 samples owed: the tolerance
+    assert limiter.insert_credit(inserted=12, sampled=8) == 2  # 8 samples earn 2 inserts
+    assert limiter.insert_credit(inserted=20, sampled=0) == 0  # never negative
 
 
 def test_ratio_limiter_disabled_only_checks_min_size():
     limiter = SampleToInsertRatio(samples_per_insert=None, min_size=5, tolerance=1)
     assert not limiter.can_sample(4, 0, 1)
     assert limiter.can_sample(5, 10**9, 256)
+    assert limiter.insert_credit(10**9, 0) == UNLIMITED
 
 
 @pytest.mark.parametrize("size", [-1, 0, 10**9])

@@ -60,7 +60,9 @@ class ActorRole:
         self.generator = torch.Generator().manual_seed(seed)
         self.env_steps = 0
         self.episodes = 0
-        self._next_buffer = index % num_buffers
+        # Where the next chunk goes: round-robin, unless a driver steers it (flow credit).
+        self.next_buffer = index % num_buffers
+        self.sent_to = [0] * num_buffers  # transitions sent to each buffer
         self._chunk: list[Transition] = []
         self._n_step = NStepAccumulator(n_step, gamma)
         self._episode_return = 0.0
@@ -114,6 +116,11 @@ class ActorRole:
         return self.copy.version
 
     @property
+    def pending(self) -> int:
+        """Transitions waiting for the next chunk."""
+        return len(self._chunk)
+
+    @property
     def rejected(self) -> int:
         return self.copy.rejected
 
@@ -158,8 +165,9 @@ class ActorRole:
             terminated=np.asarray(term, np.uint8),
             truncated=np.asarray(trunc, np.uint8),
         )
-        self.transport.publish(Channel.TRANSITIONS, chunk, index=self._next_buffer)
-        self._next_buffer = (self._next_buffer + 1) % self.num_buffers
+        self.transport.publish(Channel.TRANSITIONS, chunk, index=self.next_buffer)
+        self.sent_to[self.next_buffer] += len(chunk.reward)
+        self.next_buffer = (self.next_buffer + 1) % self.num_buffers
         self._chunk = []
 
     def _end_episode(self, info: dict[str, Any]) -> None:

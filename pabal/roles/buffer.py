@@ -8,6 +8,8 @@ from pabal.messages import Batch, BatchReply, BatchRequest, TransitionChunk
 from pabal.replay import ReplayBuffer
 from pabal.transport.base import Channel, Transport
 
+UNLIMITED = 2**31 - 1  # the insert credit without a ratio
+
 
 class SampleToInsertRatio:
     """Keeps samples near `samples_per_insert` x inserts, within +- `tolerance` (as Reverb does).
@@ -33,10 +35,12 @@ class SampleToInsertRatio:
             return True
         return self._surplus(inserted, sampled + n) >= -self.tolerance
 
-    def can_insert(self, inserted: int, sampled: int) -> bool:
-        if self.samples_per_insert is None or inserted < self.min_size:
-            return True
-        return self._surplus(inserted, sampled) <= self.tolerance
+    def insert_credit(self, inserted: int, sampled: int) -> int:
+        """Inserts that keep the surplus within the tolerance (the minimum size first)."""
+        if self.samples_per_insert is None:
+            return UNLIMITED
+        room = (self.tolerance - self._surplus(inserted, sampled)) / self.samples_per_insert
+        return max(int(room), 0)
 
 
 class BufferRole:
@@ -100,6 +104,6 @@ class BufferRole:
             return BatchReply(batch=None)
         return BatchReply(batch=self.sample(request.batch_size))
 
-    def accepts_inserts(self) -> bool:
-        """False when learners have fallen behind the ratio (actors should wait)."""
-        return self.limiter.can_insert(self.replay.inserted, self.sampled)
+    def insert_credit(self) -> int:
+        """Transitions this shard takes now; 0 when learners are behind the ratio."""
+        return self.limiter.insert_credit(self.replay.inserted, self.sampled)

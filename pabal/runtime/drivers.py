@@ -38,7 +38,8 @@ class Driver(Protocol):
 
 
 class ActorDriver:
-    """An env and a policy copy; pauses while every buffer says learners are behind."""
+    """An env and a policy copy, sending each buffer at most its share of that buffer's insert
+    credit (`FlowMessage`) until the buffer speaks again."""
 
     def __init__(self, cfg: TrainConfig, index: int, transport: Transport, restarted: bool = False):
         env = builder.make_env(cfg.env)
@@ -46,20 +47,35 @@ class ActorDriver:
         if restarted:  # a restarted actor acts on the policy at once
             self.role.warmup_steps = 0
         self._flow = transport.subscribe(Channel.FLOW)
-        self._accepting: dict[int, bool] = {}
+        self._share = 1.0 / cfg.topology.actors
+        # Per buffer: this actor's share of its last credit, and what had been sent it then.
+        self._granted: dict[int, tuple[float, int]] = {}
         self.paused = 0
 
     def step(self) -> bool:
         updates: list[FlowMessage] = self._flow.drain()
         for flow in updates:
-            self._accepting[flow.buffer] = flow.accepting
+            self._granted[flow.buffer] = (flow.credit * self._share, self.role.sent_to[flow.buffer])
         # Act only once a buffer is known to listen (Zenoh drops what nobody subscribes to),
-        # and pause while every buffer says learners are behind the replay ratio.
-        if not any(self._accepting.values()):
+        # and only while some buffer has credit left for this actor.
+        target = self._buffer_with_credit()
+        if target is None:
             self.paused += 1
             self.role.update()
             return False
+        self.role.next_buffer = target
         return self.role.step()
+
+    def _buffer_with_credit(self) -> int | None:
+        """The buffer with the most of this actor's credit left, if any has some (what is
+        waiting for the next chunk counts as sent)."""
+        pending = self.role.pending
+        left = {
+            b: share - (self.role.sent_to[b] - sent) - pending
+            for b, (share, sent) in self._granted.items()
+        }
+        best = max(left, key=left.__getitem__, default=None)
+        return best if best is not None and left[best] > 0 else None
 
     def counters(self) -> dict[str, float]:
         r = self.role
@@ -84,11 +100,14 @@ class BufferDriver:
 
     def __init__(self, cfg: TrainConfig, index: int, transport: Transport):
         env = builder.make_env(cfg.env)
-        self.role = builder.build_buffer(cfg, index, env, transport, cfg.topology.buffers)
+        t = cfg.topology
+        self.role = builder.build_buffer(cfg, index, env, transport, t.buffers, t.actors)
         env.close()
         self.index = index
         self.transport = transport
-        self._said: tuple[bool, float] | None = None  # (accepting, when) last published
+        self._said: tuple[int, float] | None = None  # (credit, when) last published
+        # A new message is worth sending once every actor could send another chunk.
+        self._regrant = cfg.topology.actors * cfg.actor.chunk_size
 
     def step(self) -> bool:
         did = self.role.step()
@@ -96,15 +115,18 @@ class BufferDriver:
         return did
 
     def _publish_flow(self) -> None:
-        """Tell actors whether to act: at once on a change, and every FLOW_INTERVAL_S."""
-        accepting, now = self.role.accepts_inserts(), time.monotonic()
+        """Tell actors how much to send: at once when the credit runs out or has grown by a
+        chunk per actor since the last message, and every FLOW_INTERVAL_S in any case."""
+        credit, now = self.role.insert_credit(), time.monotonic()
+        said = self._said
         if (
-            self._said is None
-            or self._said[0] != accepting
-            or now - self._said[1] > FLOW_INTERVAL_S
+            said is None
+            or (credit == 0) != (said[0] == 0)
+            or credit - said[0] >= self._regrant
+            or now - said[1] > FLOW_INTERVAL_S
         ):
-            self.transport.publish(Channel.FLOW, FlowMessage(self.index, accepting))
-            self._said = (accepting, now)
+            self.transport.publish(Channel.FLOW, FlowMessage(self.index, credit))
+            self._said = (credit, now)
 
     def counters(self) -> dict[str, float]:
         r = self.role
@@ -115,7 +137,7 @@ class BufferDriver:
             "sampled": r.sampled,
             "refused": r.refused,
             "rejected": r.rejected,
-            "accepting": float(r.accepts_inserts()),
+            "accepting": float(r.insert_credit() > 0),
         }
 
     def finish(self) -> None:

@@ -118,7 +118,7 @@ EXAMPLES: dict[Channel, Any] = {
     Channel.POLICY: WeightsMessage(0, 1, {"policy": np.ones(4, np.float32)}),
     Channel.EPISODES: EpisodeMessage(0, 1, 1.0, 1),
     Channel.EVAL: EvalMessage(1, (1.0,), 1.0),
-    Channel.FLOW: FlowMessage(0, True),
+    Channel.FLOW: FlowMessage(0, 1),
     Channel.HEARTBEAT: Heartbeat("buffer", 0, "h", 1, "running", 1.0, 0, {"accepting": 1.0}),
     Channel.CONTROL: Control("noop"),
 }

@@ -1,30 +1,78 @@
-"""Flow control between buffers and actors, with the real drivers over the in-process transport."""
+"""Flow control between buffers and actors, with the real drivers over the in-process transport:
+each actor sends a buffer at most its share of the buffer's last insert credit."""
 
 from __future__ import annotations
 
+import pytest
+
+from pabal import builder
 from pabal.runtime import drivers
 from pabal.runtime.drivers import ActorDriver, BufferDriver
 from pabal.transport.inproc import InProcTransport
 
 
-def test_an_actor_waits_for_a_buffer_then_pauses_while_none_accepts(tiny, monkeypatch):
-    cfg = tiny(topology={"actors": 1, "buffers": 1, "learners": 1})
+def flow_config(tiny, actors: int = 1, buffers: int = 1):
+    return tiny(
+        topology={"actors": actors, "buffers": buffers, "learners": 1},
+        actor={"chunk_size": 4},
+    )
+
+
+def steps_until_paused(actor: ActorDriver, limit: int = 1000) -> int:
+    n = 0
+    while actor.step():
+        n += 1
+        assert n < limit, "never paused"
+    return n
+
+
+def test_an_actor_waits_for_a_buffer_then_spends_its_credit_and_waits_again(tiny, monkeypatch):
+    cfg = flow_config(tiny)
     transport = InProcTransport()
     actor = ActorDriver(cfg, 0, transport)
     assert not actor.step() and actor.paused == 1  # no buffer has spoken: it may not listen
     buffer = BufferDriver(cfg, 0, transport)
-    buffer.step()  # first step: says it accepts
-    assert actor.step() and actor.role.env_steps == 1
-    monkeypatch.setattr(buffer.role, "accepts_inserts", lambda: False)
-    buffer.step()  # a change is sent at once
-    assert not actor.step() and actor.paused == 2
-    monkeypatch.setattr(buffer.role, "accepts_inserts", lambda: True)
+    credit = [10]
+    monkeypatch.setattr(buffer.role, "insert_credit", lambda: credit[0])
     buffer.step()
-    assert actor.step()
+    assert steps_until_paused(actor) == 10  # sent or waiting to be: exactly the credit
+    credit[0] = 13  # grown, but by less than a chunk per actor: not worth a message
+    buffer.step()
+    assert not actor.step()
+    credit[0] = 0  # ran out: said at once
+    buffer.step()
+    credit[0] = 5  # and back: said at once
+    buffer.step()
+    assert actor.role.pending == 2  # the last 2 of the 10, not yet sent, count against it
+    assert steps_until_paused(actor) == 3
 
 
-def test_a_buffer_repeats_its_state_for_actors_that_start_late(tiny, monkeypatch):
-    cfg = tiny(topology={"actors": 1, "buffers": 1, "learners": 1})
+def test_actors_share_a_buffers_credit(tiny, monkeypatch):
+    cfg = flow_config(tiny, actors=2)
+    transport = InProcTransport()
+    actors = [ActorDriver(cfg, i, transport) for i in range(2)]
+    buffer = BufferDriver(cfg, 0, transport)
+    monkeypatch.setattr(buffer.role, "insert_credit", lambda: 16)
+    buffer.step()
+    assert [steps_until_paused(a) for a in actors] == [8, 8]
+
+
+def test_an_actor_sends_where_credit_is_left(tiny, monkeypatch):
+    cfg = flow_config(tiny, buffers=2)
+    transport = InProcTransport()
+    actor = ActorDriver(cfg, 0, transport)
+    full, roomy = (BufferDriver(cfg, i, transport) for i in range(2))
+    monkeypatch.setattr(full.role, "insert_credit", lambda: 0)
+    monkeypatch.setattr(roomy.role, "insert_credit", lambda: 8)
+    full.step()
+    roomy.step()
+    assert steps_until_paused(actor) == 8
+    actor.role.flush()
+    assert actor.role.sent_to == [0, 8]
+
+
+def test_a_buffer_repeats_its_credit_for_actors_that_start_late(tiny, monkeypatch):
+    cfg = flow_config(tiny)
     transport = InProcTransport()
     buffer = BufferDriver(cfg, 0, transport)
     clock = [0.0]
@@ -36,3 +84,26 @@ def test_a_buffer_repeats_its_state_for_actors_that_start_late(tiny, monkeypatch
     clock[0] += drivers.FLOW_INTERVAL_S + 0.01
     buffer.step()
     assert late.step()
+
+
+@pytest.mark.parametrize(("actors", "buffers"), [(1, 1), (3, 2)])
+def test_without_learners_the_warm_up_stops_at_the_minimum_fill_plus_the_tolerance(
+    tiny, actors, buffers
+):
+    """The start-up burst is bounded however late buffers hear of inserts: actors run on the
+    credit of the last message, which covers the minimum fill and the tolerance only."""
+    cfg = flow_config(tiny, actors, buffers)
+    transport = InProcTransport()
+    bufs = [BufferDriver(cfg, i, transport) for i in range(buffers)]
+    acts = [ActorDriver(cfg, i, transport) for i in range(actors)]
+    for buf in bufs:
+        buf.step()  # the first message; the buffers do not step again until the actors stop
+    while any([a.step() for a in acts]):
+        pass
+    for buf in bufs:
+        buf.step()
+    inserted = sum(b.role.replay.inserted for b in bufs)
+    b = cfg.buffer
+    tolerance = builder.shard_tolerance(cfg, buffers, actors) / b.samples_per_insert
+    assert inserted <= b.min_fill + buffers * tolerance
+    assert inserted >= b.min_fill  # enough to start learning

@@ -43,7 +43,7 @@ def chunk(n: int = 3) -> TransitionChunk:
 
 EXAMPLES = [
     chunk(),
-    FlowMessage(3, False),
+    FlowMessage(3, 0),
     Gradients(0, 0, 7, 7, 64, np.ones(5), None, None, np.zeros(1, np.float32), {"a": 1.0}),
     Gradients(
         2,
