@@ -6,7 +6,8 @@ runs/<name>/events.jsonl    what happened (start, evaluations, restarts, stop), 
                             per line: {"time": unix seconds, "event": kind, **fields}
 runs/<name>/train.log       the same events as lines for people (`EVENT_LINES`)
 runs/<name>/checkpoints/    atomic checkpoints and latest.json
-runs/<name>/tb/             TensorBoard events, when tensorboard is installed
+runs/<name>/tb/             TensorBoard events, when tensorboard is installed: each metric by
+                            updates, and by env steps under by_env_steps/
 """
 
 from __future__ import annotations
@@ -62,6 +63,12 @@ def _well_formed(event: Event) -> bool:
     return all(isinstance(v, int) and not isinstance(v, bool) for v in counts)
 
 
+# TensorBoard: every metric by updates under its own name, and by env steps under this prefix;
+# written to disk at least this often, so that a running run can be watched.
+BY_ENV_STEPS = "by_env_steps"
+TB_FLUSH_S = 10
+
+
 class RunDir:
     """Creates (or reopens, on resume) a run directory and writes into it."""
 
@@ -107,8 +114,9 @@ class RunDir:
         now = round(time.time() - self.started, 3)
         for name, value in values.items():
             self._csv.writerow([now, env_steps, updates, name, f"{value:.6g}"])
-            if self._tb is not None:
+            if self._tb is not None:  # updates on the x axis, and a second series by env steps
                 self._tb.add_scalar(name, value, updates)
+                self._tb.add_scalar(f"{BY_ENV_STEPS}/{name}", value, env_steps)
         self._metrics.flush()
 
     def event(self, kind: str, **fields: Any) -> None:
@@ -152,4 +160,4 @@ def _tensorboard_writer(path: Path) -> Any:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:
         return None
-    return SummaryWriter(str(path))
+    return SummaryWriter(str(path), flush_secs=TB_FLUSH_S)

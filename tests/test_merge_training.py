@@ -11,6 +11,7 @@ from pabal.checkpoint import load_latest
 from pabal.config import load_config
 from pabal.rundir import RunDir
 from pabal.single import SingleProcessTrainer
+from pabal.testing.tensorboard import mismatches, tensorboard_scalars
 
 pytestmark = pytest.mark.sumo
 REPO = Path(__file__).resolve().parents[1]
@@ -47,6 +48,10 @@ def test_merge_env_single_process_training(tmp_path):
     assert outcomes and outcomes <= allowed, outcomes
     metrics = (tmp_path / cfg.run.name / "metrics.csv").read_text()
     assert "eval/score" in metrics and "_rate" in metrics
+    root = tmp_path / cfg.run.name
+    assert mismatches(root) == []  # TensorBoard holds what metrics.csv holds
+    rates = {t for t in tensorboard_scalars(root / "tb") if t.startswith("eval/") and "rate" in t}
+    assert rates and rates <= {f"eval/{o}_rate" for o in allowed}, rates
     state = load_latest(tmp_path / cfg.run.name / "checkpoints")
     assert all(torch.isfinite(w).all() for w in state["owner"]["weights"].values())
 

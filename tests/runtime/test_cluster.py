@@ -14,6 +14,7 @@ import torch
 import yaml
 
 from pabal.checkpoint import load_latest
+from pabal.testing.tensorboard import mismatches
 from pabal.messages import Heartbeat
 from pabal.testing.configs import tiny_cluster
 from pabal.testing.ports import free_port
@@ -71,6 +72,7 @@ def test_cluster_trains_to_budget_and_checkpoints(tmp_path):
     metrics = (root / "metrics.csv").read_text()
     assert "actor/episode_return" in metrics and "eval/score" in metrics
     assert "learner/critic_loss" in metrics
+    assert mismatches(root) == []  # TensorBoard holds what metrics.csv holds
     for name in ("owner-0", "actor-0", "buffer-0", "evaluator-0", "router"):
         assert (root / "logs" / f"{name}.log").exists()
     assert not (root / "logs" / "learner-0.log").exists()  # it runs in the owner's process
