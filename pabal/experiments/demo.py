@@ -8,6 +8,8 @@ and writes to `out_dir`:
 * `demo-<density>-states.png`: velocity, heading angle, acceleration and front wheel angle
   against time, with the policy's proposed action next to the applied one, shaded where the
   shield intervened;
+* `demo-<density>.gif`: the episode in real time, each frame captioned with the proposed and
+  applied actions and the shield's status (red while it intervenes);
 * `demo-<density>.json`: the summary and the per-step trace.
 
 `add_arguments` and `run` make it an argparse subcommand (`pabal demo`).
@@ -37,6 +39,7 @@ from matplotlib.patches import Patch
 import pabal.env
 from pabal.env import SumoError
 from pabal.env.render import EGO_COLOR
+from pabal.experiments.animation import write_gif
 from pabal.experiments.policy_file import PolicyFile, PolicyFileError, read_policy
 from pabal.experiments.trials import PolicyDriver
 from pabal.shield import ACTION_HIGH, ACTION_LOW, BicycleParams, SafetyShield, Status
@@ -95,6 +98,7 @@ class DemoResult:
     final_state: tuple[float, float, float, float]  # [x, y, heading, speed] at the end
     snapshots_png: Path
     states_png: Path
+    animation_gif: Path
     trace_json: Path
     trace: tuple[StepRecord, ...]
 
@@ -112,9 +116,13 @@ class DemoResult:
         ]
         return sum(a != b for a, b in itertools.pairwise(signs))
 
+    @property
+    def files(self) -> tuple[Path, ...]:
+        return (self.snapshots_png, self.states_png, self.animation_gif, self.trace_json)
+
     def summary_line(self) -> str:
         shield = "no shield" if self.lam is None else f"shield lambda={self.lam:g}"
-        files = ", ".join(str(p) for p in (self.snapshots_png, self.states_png, self.trace_json))
+        files = ", ".join(str(p) for p in self.files)
         return (
             f"{self.density}, seed {self.seed}, {shield}: {self.outcome} at {self.sim_time:.1f} s "
             f"({self.steps} steps), {self.interventions} interventions "
@@ -128,6 +136,7 @@ class DemoResult:
 class _Episode:
     trace: list[StepRecord]
     frames: list[tuple[float, np.ndarray]]  # (t, top-down image) every FRAME_EVERY steps
+    images: list[np.ndarray]  # the top-down image each action was chosen in
     info: dict[str, Any]  # the last step's
 
 
@@ -151,6 +160,7 @@ def run_demo(
     title = _title(result)
     plot_snapshots(pick_frames(episode.frames, SNAPSHOTS), fleet, title, result.snapshots_png)
     plot_states(result.trace, result.final_state, title, result.states_png)
+    write_gif(episode.images, result.trace, title, result.animation_gif)
     _write_json(result, policy, episode.info["distance"])
     return result
 
@@ -171,6 +181,7 @@ def _result(
         final_state=tuple(episode.info["ego_state"].tolist()),
         snapshots_png=out_dir / f"demo-{density}-snapshots.png",
         states_png=out_dir / f"demo-{density}-states.png",
+        animation_gif=out_dir / f"demo-{density}.gif",
         trace_json=out_dir / f"demo-{density}.json",
         trace=tuple(trace),
     )
@@ -195,19 +206,22 @@ def _check_fits(policy: PolicyFile, env: gym.Env) -> None:
 
 def _drive(env: gym.Env, policy: PolicyFile, shield: SafetyShield | None, seed: int) -> _Episode:
     obs, info = env.reset(seed=seed)
-    frames = [(0.0, env.render())]
+    image = env.render()
+    frames, images = [(0.0, image)], []
     trace: list[StepRecord] = []
     done = False
     driver = PolicyDriver(policy, shield)
     while not done:
+        images.append(image)  # the scene the action is chosen in
         decision = driver.act(obs, env.unwrapped.world())
         applied = np.clip(decision.action, ACTION_LOW, ACTION_HIGH)  # as the env does
         trace.append(_record(info, decision.proposed, applied, decision.status))
         obs, _, terminated, truncated, info = env.step(applied)
         done = terminated or truncated
+        image = env.render()
         if done or len(trace) % FRAME_EVERY == 0:
-            frames.append((round(info["sim_time"], 6), env.render()))
-    return _Episode(trace, frames, info)
+            frames.append((round(info["sim_time"], 6), image))
+    return _Episode(trace, frames, images, info)
 
 
 def _record(
@@ -351,7 +365,7 @@ def _write_json(result: DemoResult, policy: PolicyFile, distance: float) -> None
         "infeasible": result.infeasible,
         "max_abs_steer_deg": result.max_abs_steer_deg,
         "accel_sign_flips": result.accel_sign_flips,
-        "files": [result.snapshots_png.name, result.states_png.name],
+        "files": [p.name for p in result.files if p != result.trace_json],
     }
     rows = ",\n  ".join(json.dumps({**asdict(s), "intervened": s.intervened}) for s in result.trace)
     head = json.dumps(summary, indent=1).replace("\n", "\n ")

@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from pathlib import Path
 
 import matplotlib.image
 import numpy as np
 import pytest
+from PIL import Image
 
 import pabal.env
 from pabal.algo.networks import TanhGaussianPolicy
-from pabal.experiments import demo
+from pabal.experiments import animation, demo
 from pabal.experiments.demo import (
     DEFAULT_LAM,
     DEFAULT_POLICY,
@@ -104,6 +106,36 @@ def test_writes_the_pictures_and_the_trace(shielded: tuple[DemoResult, list[Shie
     assert summary["max_abs_steer_deg"] == pytest.approx(max(steer))
 
 
+def test_the_animation_plays_every_step_with_its_actions_and_the_shields_status(
+    shielded: tuple[DemoResult, list[ShieldResult]],
+):
+    result, _ = shielded
+    assert result.animation_gif.name == "demo-sparse.gif"
+    assert result.animation_gif.stat().st_size < 3_000_000  # small enough to embed
+    with Image.open(result.animation_gif) as gif:
+        assert gif.n_frames == result.steps and gif.info["duration"] == 100  # real time
+        assert gif.width == 960
+        frames = []
+        for i in range(gif.n_frames):
+            gif.seek(i)
+            frames.append(np.asarray(gif.convert("RGB"), dtype=np.int16))
+    assert all(f.std() > 5 for f in frames)  # not blank
+    assert any(np.abs(a - b).sum() > 0 for a, b in itertools.pairwise(frames))  # it moves
+    # Captions in red exactly on the shield's interventions.
+    caption = [f[-12:, :, :] for f in frames]
+    red = [
+        bool(((c[..., 0] - c[..., 1] > 40) & (c[..., 0] - c[..., 2] > 40)).any()) for c in caption
+    ]
+    assert red == [s.intervened for s in result.trace]
+
+
+def test_captions_name_the_actions_and_the_shield():
+    step = StepRecord(1.5, 0.0, 0.0, 0.0, 12.25, (1.0, 0.05), (0.5, -0.05), "corrected")
+    text = animation.caption(step)
+    assert "t  1.5 s" in text and "v 12.2 m/s" in text and "shield: corrected" in text
+    assert "proposed a +1.0 m/s², δ  +2.9°" in text and "applied a +0.5 m/s², δ  -2.9°" in text
+
+
 def test_smoothness_figures_count_sign_flips_and_the_largest_wheel_angle():
     def step(accel, steer):
         return StepRecord(0.0, 0.0, 0.0, 0.0, 10.0, (accel, steer), (accel, steer), "unshielded")
@@ -111,9 +143,8 @@ def test_smoothness_figures_count_sign_flips_and_the_largest_wheel_angle():
     trace = tuple(
         step(a, d) for a, d in [(1.0, 0.1), (-1.0, -0.2), (0.01, 0.0), (-0.5, 0.0), (2.0, 0.0)]
     )
-    result = DemoResult(
-        "sparse", 0, None, "success", 0.5, 5, 0, 0, (0, 0, 0, 0), Path(), Path(), Path(), trace
-    )
+    paths = (Path(), Path(), Path(), Path())
+    result = DemoResult("sparse", 0, None, "success", 0.5, 5, 0, 0, (0, 0, 0, 0), *paths, trace)
     assert result.accel_sign_flips == 2  # +, -, (0.01 ignored), -, +
     assert result.max_abs_steer_deg == pytest.approx(np.degrees(0.2))
 
@@ -168,6 +199,7 @@ def test_cli_runs_and_prints_one_summary_line(
     assert sorted(p.name for p in out.iterdir()) == [
         "demo-sparse-snapshots.png",
         "demo-sparse-states.png",
+        "demo-sparse.gif",
         "demo-sparse.json",
     ]
 

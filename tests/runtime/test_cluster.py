@@ -14,10 +14,10 @@ import torch
 import yaml
 
 from pabal.checkpoint import load_latest
-from pabal.testing.tensorboard import mismatches
 from pabal.messages import Heartbeat
 from pabal.testing.configs import tiny_cluster
 from pabal.testing.ports import free_port
+from pabal.testing.tensorboard import mismatches
 from pabal.transport import keys
 from pabal.transport.base import Channel
 from pabal.transport.zenoh_transport import ZenohTransport, session_config

@@ -1,0 +1,78 @@
+"""A merge you can watch: the env's top-down frames as a GIF, each captioned with the time, the
+ego's speed, the policy's proposed action, the applied one and the shield's status."""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+from matplotlib import font_manager
+from PIL import Image, ImageDraw, ImageFont
+
+CAPTION_PX = 36
+FONT_PX = 14
+STEP_MS = 100  # one env step is 0.1 s: the animation plays in real time
+INTERVENED_COLOR, PLAIN_COLOR, TITLE_COLOR = (200, 30, 30), (30, 30, 30), (90, 90, 90)
+
+
+class Step(Protocol):
+    """What a caption shows of one step (`pabal.experiments.demo.StepRecord`)."""
+
+    t: float
+    speed: float
+    proposed: tuple[float, float]
+    applied: tuple[float, float]
+    status: str
+
+    @property
+    def intervened(self) -> bool: ...
+
+
+def caption(step: Step) -> str:
+    (a_p, d_p), (a_a, d_a) = step.proposed, step.applied
+    return (
+        f"t {step.t:4.1f} s   v {step.speed:4.1f} m/s   "
+        f"proposed a {a_p:+.1f} m/s², δ {math.degrees(d_p):+5.1f}°   "
+        f"applied a {a_a:+.1f} m/s², δ {math.degrees(d_a):+5.1f}°   shield: {step.status}"
+    )
+
+
+def frame_image(image: np.ndarray, step: Step, title: str) -> Image.Image:
+    """One frame: the render above a two-line caption (red while the shield intervenes)."""
+    height, width = image.shape[:2]
+    canvas = Image.new("RGB", (width, height + CAPTION_PX), "white")
+    canvas.paste(Image.fromarray(image), (0, 0))
+    draw = ImageDraw.Draw(canvas)
+    font = _font()
+    draw.text((6, height + 2), title, fill=TITLE_COLOR, font=font)
+    color = INTERVENED_COLOR if step.intervened else PLAIN_COLOR
+    draw.text((6, height + 18), caption(step), fill=color, font=font)
+    return canvas
+
+
+@functools.cache
+def _font() -> ImageFont.FreeTypeFont:
+    """matplotlib's DejaVu Sans, which has the Greek letters and units the captions use."""
+    return ImageFont.truetype(font_manager.findfont("DejaVu Sans"), FONT_PX)
+
+
+def write_gif(
+    images: Sequence[np.ndarray], steps: Sequence[Step], title: str, out: Path, width: int = 960
+) -> Path:
+    """Frame i shows images[i] with steps[i]'s caption; scaled to `width` pixels to stay small."""
+    if not images or len(images) != len(steps):
+        raise ValueError(f"need one step per frame, got {len(images)} frames, {len(steps)} steps")
+    frames = []
+    for image, step in zip(images, steps, strict=True):
+        frame = frame_image(image, step, title)
+        scale = width / frame.width
+        frame = frame.resize((width, round(frame.height * scale)), Image.Resampling.LANCZOS)
+        frames.append(frame.quantize(colors=64, method=Image.Quantize.MEDIANCUT))
+    frames[0].save(
+        out, save_all=True, append_images=frames[1:], duration=STEP_MS, loop=0, optimize=True
+    )
+    return out
