@@ -317,6 +317,9 @@ class ClusterConfig(Strict):
     # and killed and restarted by its launcher; while it builds its roles it has
     # `startup_timeout_s` (a new interpreter importing torch and starting SUMO on a loaded node).
     heartbeat_timeout_s: float = Field(default=5.0, ge=2.0)
+    # Start workers as forks of a server that has imported torch and the runtime (a restart
+    # then takes a fork, not a new interpreter's 2-3 s of imports); false: a new interpreter.
+    fork_workers: bool = True
     startup_timeout_s: float = Field(default=120.0, gt=0)
     shutdown_timeout_s: float = Field(default=30.0, gt=0)
 

@@ -150,7 +150,7 @@ class Launcher:
         self.config_path = config_path
         self.leader = node == cfg.cluster.leader
         c = cfg.cluster
-        self.supervisor = Supervisor(c.max_restarts, c.restart_backoff_s)
+        self.supervisor = Supervisor(c.max_restarts, c.restart_backoff_s, c.fork_workers)
         self._stop: StopRequest | None = None
 
     def _add_processes(self) -> None:

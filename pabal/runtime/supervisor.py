@@ -1,7 +1,9 @@
 """Starts, watches and restarts this node's processes; stops them in order.
 
-Children are new interpreters (`python -m ...`), never forks of this one, so no Zenoh state
-crosses a process boundary. Each child logs to `runs/<name>/logs/<role>-<index>.log`.
+Workers are forks of a fork server that has imported torch and the runtime and was forked
+before this process opened a Zenoh session (`pabal.runtime.forkserver`; or, without
+`cluster.fork_workers`, new interpreters, as the router always is), so no Zenoh state crosses a
+process boundary. Each child logs to `runs/<name>/logs/<role>-<index>.log`.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pabal.rundir import Event
+from pabal.runtime.forkserver import ForkedProcess, ForkServer
 
 MAX_BACKOFF_S = 30.0
 # A process that ran this long before dying counts as having been healthy: its backoff and its
@@ -32,7 +35,7 @@ class Child:
     argv: list[str]
     log: Path
     worker: bool = True  # a PABAL worker: told its restart count, and heartbeats
-    proc: subprocess.Popen | None = None
+    proc: subprocess.Popen | ForkedProcess | None = None
     restarts: int = 0
     streak: int = 0  # consecutive restarts without a healthy run in between
     restart_at: float | None = None
@@ -53,11 +56,13 @@ class Supervisor:
     a run of days survives occasional crashes.
     """
 
-    def __init__(self, max_restarts: int, backoff_s: float) -> None:
+    def __init__(self, max_restarts: int, backoff_s: float, fork_workers: bool = False) -> None:
         self.max_restarts = max_restarts
         self.backoff_s = backoff_s
         self.children: list[Child] = []
         self.stopping = False
+        self.fork_workers = fork_workers
+        self._forks: ForkServer | None = None
 
     def add(self, name: str, argv: list[str], log: Path, worker: bool = True) -> Child:
         child = Child(name=name, argv=argv, log=log, worker=worker)
@@ -65,6 +70,10 @@ class Supervisor:
         return child
 
     def start_all(self) -> None:
+        """Start every child; with `fork_workers`, the fork server first (call this before the
+        process opens a Zenoh session)."""
+        if self.fork_workers and self._forks is None:
+            self._forks = ForkServer()
         for child in self.children:
             self._start(child)
 
@@ -74,7 +83,19 @@ class Supervisor:
         with open(child.log, "ab") as log:
             log.write(f"--- start {time.strftime('%H:%M:%S')} restarts={child.restarts}\n".encode())
             log.flush()
-            child.proc = subprocess.Popen(
+        if child.worker and self._forks is not None:
+            child.proc = self._forks.spawn(argv, child.log)
+        else:
+            child.proc = self._popen(argv, child.log)
+        child.started_at = time.monotonic()
+        if child.died_at is not None:
+            child.recoveries.append(child.started_at - child.died_at)
+            child.died_at = None
+
+    @staticmethod
+    def _popen(argv: list[str], path: Path) -> subprocess.Popen:
+        with open(path, "ab") as log:
+            return subprocess.Popen(
                 argv,
                 stdout=log,
                 stderr=subprocess.STDOUT,
@@ -82,10 +103,6 @@ class Supervisor:
                 env={**os.environ, "PYTHONUNBUFFERED": "1"},
                 start_new_session=True,
             )
-        child.started_at = time.monotonic()
-        if child.died_at is not None:
-            child.recoveries.append(child.started_at - child.died_at)
-            child.died_at = None
 
     def poll(self) -> list[Event]:
         """Restart what died (after its backoff); returns what happened, for the log."""
@@ -157,6 +174,9 @@ class Supervisor:
                 except subprocess.TimeoutExpired:
                     _signal(child, signal.SIGKILL)
                     child.proc.wait()
+        if self._forks is not None:
+            self._forks.close()
+            self._forks = None
 
 
 def _signal(child: Child, sig: int) -> None:

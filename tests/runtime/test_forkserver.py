@@ -1,0 +1,63 @@
+"""The fork server: workers forked from a preloaded process, with exit codes, signals, logs and
+restarts as the supervisor expects of new interpreters."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from pabal.runtime.forkserver import ForkServer
+from pabal.runtime.supervisor import Supervisor, python_module
+
+CHILD = "pabal.testing.child"
+
+
+@pytest.fixture
+def server():
+    forks = ForkServer(preload=("pabal.testing.child",))
+    yield forks
+    forks.close()
+
+
+def test_a_fork_runs_the_module_with_its_output_in_the_log(server, tmp_path):
+    log = tmp_path / "c.log"
+    proc = server.spawn(python_module(CHILD, "--exit", "3"), log)
+    assert proc.wait(timeout=30) == 3 and proc.poll() == 3
+    text = log.read_text()
+    assert f"child pid={proc.pid} ppid={server.pid}" in text
+
+
+def test_signals_and_timeouts_as_popen_has_them(server, tmp_path):
+    proc = server.spawn(python_module(CHILD, "--sleep", "60"), tmp_path / "c.log")
+    assert proc.poll() is None
+    with pytest.raises(subprocess.TimeoutExpired):
+        proc.wait(timeout=0.2)
+    proc.send_signal(signal.SIGKILL)
+    assert proc.wait(timeout=30) == -signal.SIGKILL
+    proc.send_signal(signal.SIGKILL)  # already gone: nothing happens
+
+
+def test_only_module_commands_are_forked(server, tmp_path):
+    with pytest.raises(ValueError, match="python -m module"):
+        server.spawn([sys.executable, "-c", "pass"], tmp_path / "c.log")
+
+
+def test_the_supervisor_restarts_a_crashed_fork_faster_than_an_interpreter_starts(tmp_path):
+    s = Supervisor(max_restarts=3, backoff_s=0.05, fork_workers=True)
+    child = s.add("x:0", python_module(CHILD, "--exit", "5"), tmp_path / "x.log")
+    s.start_all()
+    deadline = time.monotonic() + 30
+    kinds: list[str] = []
+    while kinds.count("restarted") < 2 and time.monotonic() < deadline:
+        kinds += [e.kind for e in s.poll()]
+        time.sleep(0.01)
+    assert kinds[:4] == ["exited", "restarted", "exited", "restarted"]
+    log = (tmp_path / "x.log").read_text()
+    assert "restarts=1" in log and "restarts=2" in log  # each life told its count
+    assert max(child.recoveries) < 1.0  # backoff and a fork, no interpreter start
+    s.stop_all(timeout_s=5)
+    assert s._forks is None
