@@ -2,6 +2,7 @@
 
   pabal eval     Table 3: outcome rates with 95% intervals per method, beside the paper's ones
   pabal demo     one shielded episode: snapshots, and the states and actions over time
+  pabal replay   one trial of a `pabal eval` run again, as an animation
   pabal curves   training curves over seeds (mean and 95% band) from run directories
   pabal export   a run's latest checkpoint as a small policy file (the actor only)
 
@@ -18,6 +19,7 @@ import sys
 COMMANDS = {
     "eval": "pabal.experiments.evaluate",
     "demo": "pabal.experiments.demo",
+    "replay": "pabal.experiments.replay",
     "curves": "pabal.experiments.curves",
     "export": "pabal.experiments.policy_file",
 }

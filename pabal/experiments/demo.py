@@ -41,7 +41,7 @@ from pabal.env import SumoError
 from pabal.env.render import EGO_COLOR
 from pabal.experiments.animation import write_gif
 from pabal.experiments.policy_file import PolicyFile, PolicyFileError, read_policy
-from pabal.experiments.trials import PolicyDriver
+from pabal.experiments.trials import Driver, PolicyDriver
 from pabal.shield import ACTION_HIGH, ACTION_LOW, BicycleParams, SafetyShield, Status
 
 DENSITIES = ("sparse", "dense")
@@ -133,7 +133,7 @@ class DemoResult:
 
 
 @dataclass(frozen=True)
-class _Episode:
+class Episode:
     trace: list[StepRecord]
     frames: list[tuple[float, np.ndarray]]  # (t, top-down image) every FRAME_EVERY steps
     images: list[np.ndarray]  # the top-down image each action was chosen in
@@ -151,7 +151,7 @@ def run_demo(
     try:
         _check_fits(policy, env)
         shield = None if lam is None else SafetyShield(lam=lam, footprint=True)
-        episode = _drive(env, policy, shield, seed)
+        episode = drive(env, PolicyDriver(policy, shield), seed)
         fleet = [(t.name, t.color) for t in env.unwrapped.fleet]
     finally:
         env.close()
@@ -166,7 +166,7 @@ def run_demo(
 
 
 def _result(
-    episode: _Episode, density: str, seed: int, lam: float | None, out_dir: Path
+    episode: Episode, density: str, seed: int, lam: float | None, out_dir: Path
 ) -> DemoResult:
     trace = episode.trace
     return DemoResult(
@@ -204,24 +204,26 @@ def _check_fits(policy: PolicyFile, env: gym.Env) -> None:
         )
 
 
-def _drive(env: gym.Env, policy: PolicyFile, shield: SafetyShield | None, seed: int) -> _Episode:
+def drive(env: gym.Env, driver: Driver, seed: int) -> Episode:
+    """One episode of `env` (rendering) reset with `seed`, recorded step by step."""
     obs, info = env.reset(seed=seed)
     image = env.render()
     frames, images = [(0.0, image)], []
     trace: list[StepRecord] = []
     done = False
-    driver = PolicyDriver(policy, shield)
+    driver.reset()
     while not done:
         images.append(image)  # the scene the action is chosen in
         decision = driver.act(obs, env.unwrapped.world())
         applied = np.clip(decision.action, ACTION_LOW, ACTION_HIGH)  # as the env does
-        trace.append(_record(info, decision.proposed, applied, decision.status))
-        obs, _, terminated, truncated, info = env.step(applied)
+        proposed = decision.action if decision.proposed is None else decision.proposed
+        trace.append(_record(info, proposed, applied, decision.status))
+        obs, _, terminated, truncated, info = env.step(decision.action.astype(np.float32))
         done = terminated or truncated
         image = env.render()
         if done or len(trace) % FRAME_EVERY == 0:
             frames.append((round(info["sim_time"], 6), image))
-    return _Episode(trace, frames, images, info)
+    return Episode(trace, frames, images, info)
 
 
 def _record(

@@ -91,22 +91,25 @@ def _init_worker(settings: EvalSettings) -> None:
     import torch
 
     import pabal.env  # noqa: F401 (registers pabal/OnRampMerge-v0)
-    from pabal.experiments.gap_acceptance import GapAcceptanceController
     from pabal.experiments.policy_file import read_policy
-    from pabal.experiments.trials import BaselineDriver, PolicyDriver
-    from pabal.shield import SafetyShield
 
     torch.set_num_threads(1)
     env = gym.make("pabal/OnRampMerge-v0", density=settings.density)
     policies = {v: read_policy(p) for v, p in settings.policies.items()}
+    drivers = {name: method_driver(BY_NAME[name], env, policies) for name in settings.methods}
+    _WORKER.update(env=env, drivers=drivers)
 
-    def driver(m: Method) -> Any:
-        if m.policy is None:
-            return BaselineDriver(GapAcceptanceController(env.unwrapped.geometry))
-        shield = None if m.lam is None else SafetyShield(lam=m.lam, footprint=True)
-        return PolicyDriver(policies[m.policy], shield)
 
-    _WORKER.update(env=env, drivers={name: driver(BY_NAME[name]) for name in settings.methods})
+def method_driver(method: Method, env: Any, policies: dict[str, Any]) -> Any:
+    """How `method` drives in `env`: the rule, or a policy with or without the shield."""
+    from pabal.experiments.gap_acceptance import GapAcceptanceController
+    from pabal.experiments.trials import BaselineDriver, PolicyDriver
+    from pabal.shield import SafetyShield
+
+    if method.policy is None:
+        return BaselineDriver(GapAcceptanceController(env.unwrapped.geometry))
+    shield = None if method.lam is None else SafetyShield(lam=method.lam, footprint=True)
+    return PolicyDriver(policies[method.policy], shield)
 
 
 def _run_task(task: tuple[str, int]) -> dict[str, Any]:
@@ -135,10 +138,10 @@ class TrialLog:
                         "use another --out"
                     )
         saved.write_text(json.dumps(asdict(settings), indent=2) + "\n")
-        self.results = self._read_trials(out / TRIALS_FILE)
+        self.results = self.read_trials(out / TRIALS_FILE)
 
     @staticmethod
-    def _read_trials(path: Path) -> list[TrialResult]:
+    def read_trials(path: Path) -> list[TrialResult]:
         """The logged trials. A last line without its newline is the trial a killed evaluation
         was writing: it is cut off (and will run again); any other bad line is an error."""
         if not path.exists():
