@@ -38,5 +38,6 @@ buffer:
 eval:
   interval_updates: 5000
   episodes: 50
+  target_success: 0.95
 budget:
   updates: 1000000

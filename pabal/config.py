@@ -209,6 +209,9 @@ class EvalConfig(Strict):
     # validation set, disjoint from `pabal eval`'s scenes (0 upwards, Table 3), so curves compare
     # like with like and a policy can be chosen on it without touching the test scenes.
     first_seed: int = Field(default=1_000_000, ge=0)
+    # The validation success rate the run aims at: `pabal-monitor runs/<name>` says where the
+    # run stands against it (reached when, or the best so far and the trend); null: none.
+    target_success: float | None = Field(default=None, gt=0, le=1)
 
     @model_validator(mode="after")
     def _best_of_at_most_episodes(self) -> EvalConfig:

@@ -78,6 +78,7 @@ class RunSummary:
     # validation success threshold -> the first evaluation reaching it: {"updates", "time_s"}
     success_reached: dict[str, dict[str, float]]
     recent_return: float | None
+    verdict: str | None  # against eval.target_success; None without a target or outcomes
     restarts: dict[str, int]
     exits: dict[str, int]
     hung: dict[str, int]  # of the exits: killed by the launcher after going silent
@@ -269,6 +270,7 @@ def summarize(run_dir: Path) -> RunSummary:
         best_eval=max(evals, key=lambda p: p.score) if evals else None,
         final_outcomes=final_rates,
         success_reached=success_milestones(rows),
+        verdict=verdict(rows, None if cfg is None else cfg.eval.target_success),
         recent_return=(
             sum(returns[-RECENT_EPISODES:]) / len(returns[-RECENT_EPISODES:]) if returns else None
         ),
@@ -293,6 +295,30 @@ def success_milestones(rows: Sequence[Row]) -> dict[str, dict[str, float]]:
         if first is not None:
             out[f"{goal:.0%}"] = {"updates": first.updates, "time_s": first.time}
     return out
+
+
+TREND_POINTS = 3  # the last evaluations a trend is read from
+TREND_PP = 5.0  # percentage points between the first and last of them that make a trend
+
+
+def verdict(rows: Sequence[Row], target: float | None) -> str | None:
+    """Where the run stands against the target validation success rate, in one line."""
+    evals = [r for r in rows if r.name == metrics.SUCCESS_RATE]
+    if target is None or not evals:
+        return None
+    first = next((r for r in evals if r.value >= target), None)
+    final = f"final {100 * evals[-1].value:.0f}% at updates {evals[-1].updates:,}"
+    if first is not None:
+        when = f"updates {first.updates:,} ({duration(first.time)})"
+        return f"target {target:.0%} reached at {when}; {final}"
+    best = max(evals, key=lambda r: r.value)
+    last = [100 * r.value for r in evals[-TREND_POINTS:]]
+    change = last[-1] - last[0]
+    trend = "rising" if change >= TREND_PP else "falling" if change <= -TREND_PP else "flat"
+    return (
+        f"target {target:.0%} not reached: best {100 * best.value:.0f}% at updates "
+        f"{best.updates:,}; last {len(last)}: {', '.join(f'{v:.0f}%' for v in last)} ({trend})"
+    )
 
 
 def _progress(rows: Sequence[Row], events: Sequence[Event], ckpt: int | None) -> tuple[int, int]:
@@ -390,6 +416,7 @@ def render_summary(s: RunSummary) -> Table:
         ),
         ("final eval", _eval(s)),
         ("time to quality", _quality(s)),
+        *([("verdict", s.verdict)] if s.verdict else []),
         (
             "training",
             "-"
@@ -423,11 +450,13 @@ def write_plots(run_dir: Path, rows: Sequence[Row] | None = None) -> list[Path]:
     import matplotlib.pyplot as plt
 
     rows = read_rows(run_dir) if rows is None else rows
+    cfg = read_config(run_dir)
+    target = None if cfg is None else cfg.eval.target_success
     out = run_dir / "plots"
     out.mkdir(exist_ok=True)
     written = []
     for name, draw in PLOTS:
-        fig = draw(plt, rows)
+        fig = _plot_outcomes(plt, rows, target) if name == OUTCOMES_PLOT else draw(plt, rows)
         if fig is None:
             continue
         path = out / f"{name}.png"
@@ -478,29 +507,30 @@ def _plot_eval(plt: Any, rows: Sequence[Row]) -> Any:
     return fig
 
 
-def _plot_outcomes(plt: Any, rows: Sequence[Row]) -> Any:
+def _plot_outcomes(plt: Any, rows: Sequence[Row], target: float | None = None) -> Any:
+    """The evaluation's outcome rates against updates and against wall clock, with the target
+    success rate when one is set."""
     names = sorted({r.name for r in rows if _is_outcome_rate(r.name)})
     if not names:
         return None
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for name in names:
-        points = _by_name(rows, name)
-        label = _outcome(name)
-        ax.plot(
-            [r.env_steps for r in points],
-            [100 * r.value for r in points],
-            marker="o",
-            ms=3,
-            label=label,
-        )
-    ax.set(
-        xlabel="env steps",
-        ylabel="% of evaluation episodes",
-        title="Evaluation outcomes",
-        ylim=(-2, 102),
-    )
-    ax.grid(alpha=0.3)
-    ax.legend()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, (xlabel, x) in zip(
+        axes,
+        (("updates", lambda r: r.updates), ("wall clock (min)", lambda r: r.time / 60)),
+        strict=True,
+    ):
+        for name in names:
+            points = _by_name(rows, name)
+            ax.plot([x(r) for r in points], [100 * r.value for r in points], marker="o", ms=3,
+                    label=_outcome(name))  # fmt: skip
+        if target is not None:
+            ax.axhline(100 * target, color="grey", linestyle=":", linewidth=1, label="target")
+        ax.set(xlabel=xlabel, ylim=(-2, 102))
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("% of evaluation episodes")
+    axes[1].legend()
+    fig.suptitle("Evaluation outcomes on the validation scenes")
+    fig.tight_layout()
     return fig
 
 
@@ -561,9 +591,10 @@ def _plot_throughput(plt: Any, rows: Sequence[Row]) -> Any:
     return fig
 
 
+OUTCOMES_PLOT = "success_rate"  # drawn with the run's target success rate
 PLOTS = (
     ("eval_return", _plot_eval),
-    ("success_rate", _plot_outcomes),
+    (OUTCOMES_PLOT, _plot_outcomes),
     ("losses", lambda plt, rows: _plot_panels(plt, rows, LOSS_KEYS, "Losses")),
     (
         "alpha",

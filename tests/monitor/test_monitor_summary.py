@@ -16,6 +16,7 @@ from pabal.monitor.summary import (
     success_milestones,
     summarize,
     throughput,
+    verdict,
 )
 from pabal.rundir import RunDir
 from pabal.single import SingleProcessTrainer
@@ -205,3 +206,31 @@ def test_time_to_quality_is_the_first_evaluation_reaching_each_milestone():
         "95%": {"updates": 20000, "time_s": 240.0},
     }
     assert success_milestones(rows[:2]) == {"90%": {"updates": 10000, "time_s": 120.0}}
+
+
+def success_rows(*rates: float) -> list[Row]:
+    return [
+        Row(60.0 * (i + 1), 1000 * (i + 1), 1000 * (i + 1), "eval/success_rate", r)
+        for i, r in enumerate(rates)
+    ]
+
+
+@pytest.mark.parametrize(
+    ("rates", "expected"),
+    [
+        (
+            (0.5, 0.96, 0.9),
+            "target 95% reached at updates 2,000 (2m00s); final 90% at updates 3,000",
+        ),
+        ((0.1, 0.5, 0.7), "not reached: best 70% at updates 3,000; last 3: 10%, 50%, 70% (rising)"),
+        ((0.8, 0.82, 0.8), "last 3: 80%, 82%, 80% (flat)"),
+        ((0.9, 0.7, 0.6, 0.5), "best 90% at updates 1,000; last 3: 70%, 60%, 50% (falling)"),
+    ],
+)
+def test_the_verdict_against_the_target(rates, expected):
+    assert expected in verdict(success_rows(*rates), 0.95)
+
+
+def test_no_verdict_without_a_target_or_outcomes():
+    assert verdict(success_rows(0.5), None) is None
+    assert verdict([Row(1.0, 1, 1, "eval/score", 3.0)], 0.9) is None
