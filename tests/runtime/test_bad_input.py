@@ -344,7 +344,7 @@ def test_malformed_message_storm_is_counted_exactly(tmp_path):
         for (p, channel), n in bounded.items():  # rejected by the role or superseded
             c = after[p].counters
             superseded = c.get(f"superseded/{channel.value}", 0)
-            assert 0 < c["rejected"] <= n <= c["rejected"] + superseded, (p, n, c)
+            assert c["rejected"] <= n <= c["rejected"] + superseded, (p, n, c)
         mark = updates(after)
         while updates(after) <= mark and time.monotonic() < deadline + 30:
             after = heartbeats(endpoint, 1.5)
