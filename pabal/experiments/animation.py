@@ -7,7 +7,7 @@ import functools
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib import font_manager
@@ -18,21 +18,11 @@ FONT_PX = 14
 STEP_MS = 100  # one env step is 0.1 s: the animation plays in real time
 INTERVENED_COLOR, PLAIN_COLOR, TITLE_COLOR = (200, 30, 30), (30, 30, 30), (90, 90, 90)
 
-
-class Step(Protocol):
-    """What a caption shows of one step (`pabal.experiments.demo.StepRecord`)."""
-
-    t: float
-    speed: float
-    proposed: tuple[float, float]
-    applied: tuple[float, float]
-    status: str
-
-    @property
-    def intervened(self) -> bool: ...
+if TYPE_CHECKING:  # the demo imports this module
+    from pabal.experiments.demo import StepRecord
 
 
-def caption(step: Step) -> str:
+def caption(step: StepRecord) -> str:
     (a_p, d_p), (a_a, d_a) = step.proposed, step.applied
     return (
         f"t {step.t:4.1f} s   v {step.speed:4.1f} m/s   "
@@ -41,7 +31,7 @@ def caption(step: Step) -> str:
     )
 
 
-def frame_image(image: np.ndarray, step: Step, title: str) -> Image.Image:
+def frame_image(image: np.ndarray, step: StepRecord, title: str) -> Image.Image:
     """One frame: the render above a two-line caption (red while the shield intervenes)."""
     height, width = image.shape[:2]
     canvas = Image.new("RGB", (width, height + CAPTION_PX), "white")
@@ -61,7 +51,11 @@ def _font() -> ImageFont.FreeTypeFont:
 
 
 def write_gif(
-    images: Sequence[np.ndarray], steps: Sequence[Step], title: str, out: Path, width: int = 960
+    images: Sequence[np.ndarray],
+    steps: Sequence[StepRecord],
+    title: str,
+    out: Path,
+    width: int = 960,
 ) -> Path:
     """Frame i shows images[i] with steps[i]'s caption; scaled to `width` pixels to stay small."""
     if not images or len(images) != len(steps):

@@ -25,12 +25,16 @@ def test_each_evaluation_point_and_the_budget_get_their_policy_at_once(tiny, mon
     assert sent == [10, 20, 25, 30]
 
 
-def test_a_stopping_evaluator_scores_a_policy_that_crossed_a_point_first(tiny):
-    cfg = tiny(eval={"interval_updates": 10, "episodes": 1, "best_of": 1})
+def evaluator_and_owner(tiny, episodes: int):
+    """An evaluator scoring every 10 versions, the owner it hears, and what it publishes."""
+    cfg = tiny(eval={"interval_updates": 10, "episodes": episodes, "best_of": 1})
     transport = InProcTransport()
     evaluations = transport.subscribe(Channel.EVAL)
-    evaluator = EvaluatorDriver(cfg, 0, transport)
-    owner = OwnerDriver(cfg, 0, transport)
+    return EvaluatorDriver(cfg, 0, transport), OwnerDriver(cfg, 0, transport), evaluations
+
+
+def test_a_stopping_evaluator_scores_a_policy_that_crossed_a_point_first(tiny):
+    evaluator, owner, evaluations = evaluator_and_owner(tiny, episodes=1)
     assert not evaluator.step()  # holds version 0: nothing to score
     owner.model.version = 10
     owner.role.publish_policy()  # the stop comes before the evaluator's next step
@@ -39,11 +43,7 @@ def test_a_stopping_evaluator_scores_a_policy_that_crossed_a_point_first(tiny):
 
 
 def test_the_evaluator_plays_one_episode_per_step_on_the_policy_it_started_with(tiny):
-    cfg = tiny(eval={"interval_updates": 10, "episodes": 3, "best_of": 1})
-    transport = InProcTransport()
-    evaluations = transport.subscribe(Channel.EVAL)
-    evaluator = EvaluatorDriver(cfg, 0, transport)
-    owner = OwnerDriver(cfg, 0, transport)
+    evaluator, owner, evaluations = evaluator_and_owner(tiny, episodes=3)
     evaluator.step()
     owner.model.version = 10
     owner.role.publish_policy()
