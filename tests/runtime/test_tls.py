@@ -101,7 +101,7 @@ def test_tls_cluster_trains_and_refuses_strangers_and_forgers(tmp_path, certs):
             zenoh.open(plain)  # no TLS at all
         # An actor's certificate: what it may send gets through (garbage on the transitions
         # key, counted by the buffer); weights, policy and gradients are dropped by the router.
-        actor = tls_client(endpoint, ours, ours, "actor")
+        actor = connect_when_up(endpoint, ours, "actor")
         owned = [(Channel.WEIGHTS, 1), (Channel.POLICY, None), (Channel.GRADIENTS, None)]
         time.sleep(1.0)  # the router has the declarations before anything is put
         for channel, index in [(Channel.TRANSITIONS, 0), *owned]:
