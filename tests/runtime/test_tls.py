@@ -23,6 +23,7 @@ from .test_cluster import cluster_file, launch
 pytestmark = [pytest.mark.zenoh, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[2]
 RUN = "c"
+EXIT_INTERRUPTED = 130  # pabal-launch after Ctrl-C, with a final checkpoint
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +90,10 @@ def test_tls_cluster_trains_and_refuses_strangers_and_forgers(tmp_path, certs):
     endpoint = f"tls/localhost:{port}"
     tls = {k: str(v) for k, v in per_role(ours).model_dump().items()}
     path, _ = cluster_file(
-        tmp_path, updates=600, cluster={"listen": [endpoint], "tls": tls}, topology={"learners": 2}
+        tmp_path,
+        updates=10**6,  # trains until the checks are done, then stopped with Ctrl-C
+        cluster={"listen": [endpoint], "tls": tls},
+        topology={"learners": 2},
     )
     proc = launch(path)
     try:
@@ -111,12 +115,10 @@ def test_tls_cluster_trains_and_refuses_strangers_and_forgers(tmp_path, certs):
         while not counted(beats) and time.monotonic() < deadline:
             beats = tls_heartbeats(endpoint, ours, 2.0)
         actor.close()
-        out, _ = proc.communicate(timeout=240)
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            proc.communicate(timeout=60)
-    assert proc.returncode == 0, out
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == EXIT_INTERRUPTED, out
     assert rejected(beats[("buffer", 0)].counters) == {"rejected/transitions": 1}
     for process in PROCESSES[:-1]:
         assert not rejected(beats[process].counters), (process, beats[process].counters)
