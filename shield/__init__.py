@@ -76,16 +76,23 @@ from pabal.shield.world import World
 
 
 def barrier_values(
-    world: World, action: np.ndarray, lam: float, *, footprint: bool = False, margin: float = 0.0
+    world: World,
+    action: np.ndarray,
+    lam: float,
+    *,
+    footprint: bool = False,
+    margin: float = 0.0,
+    lookahead: tuple[float, ...] = (),
 ) -> np.ndarray:
-    """g(a) of Eq. (16) for every constraint (6 (6N + 2),): <= 0 means the action is safe.
+    """g(a) of Eq. (16) for every constraint (6 (6NK + 2),): <= 0 means the action is safe.
 
-    `footprint` and `margin` size the circles as in `SafetyShield`."""
+    `footprint`, `margin` and `lookahead` are as in `SafetyShield`."""
     a = check_action(action)
     check_world(world)
     road = RoadEdges.build(world.left_edge, world.right_edge)
     cover = CircleCover(footprint=footprint, margin=margin)
-    return BarrierModel.build(world, road, lam, cover, accel_max=float(a[0])).linearise(a)[0]
+    model = BarrierModel.build(world, road, lam, cover, float(a[0]), tuple(lookahead))
+    return model.linearise(a)[0]
 
 
 __all__ = [

@@ -52,7 +52,7 @@ class ShieldResult:
     status         see `Status`
     max_violation  max_c g_c(action) in m: <= 0 unless infeasible
     n_active       constraints within ACTIVE_TOL (1e-4 m) of their bound at `action`
-    n_constraints  6 (6N + 2)
+    n_constraints  6 (6NK + 2), K = 1 + len(lookahead)
     iterations     SQP iterations over all start points (0 when unchanged)
     solve_ms       wall time of the whole `correct` call
     """
@@ -112,6 +112,10 @@ class SafetyShield:
                  rectangle (for envs that judge collisions and road departures on rectangles,
                  as `pabal/OnRampMerge-v0` does)
     margin       extra radius (m) added to every circle, 0 as in the paper
+    lookahead    look-ahead times (s, each > 0) after the next step at which the
+                 ego-to-vehicle constraints also hold, the ego going on from f(s, a) at
+                 constant speed and heading and the others at constant velocity; () as in
+                 the paper (the next step only)
     max_iter     SQP iterations per start point
     history      number of recent calls kept for the latency percentiles
     """
@@ -124,6 +128,7 @@ class SafetyShield:
         action_high: np.ndarray = ACTION_HIGH,
         footprint: bool = False,
         margin: float = 0.0,
+        lookahead: tuple[float, ...] = (),
         max_iter: int = 8,
         history: int = 10_000,
     ) -> None:
@@ -137,10 +142,13 @@ class SafetyShield:
             raise ValueError("action_low must be below action_high")
         if not (np.isfinite(margin) and margin >= 0.0):
             raise ValueError(f"margin must be finite and >= 0, got {margin}")
+        if not all(math.isfinite(t) and t > 0.0 for t in lookahead):
+            raise ValueError(f"lookahead times must be finite and > 0 s, got {lookahead}")
         if max_iter < 1:
             raise ValueError(f"max_iter must be >= 1, got {max_iter}")
         self.lam = float(lam)
         self.cover = CircleCover(footprint=bool(footprint), margin=float(margin))
+        self.lookahead = tuple(sorted({float(t) for t in lookahead}))
         self.max_iter = int(max_iter)
         self.action_low, self.action_high = low, high
         self._mid, self._half = (high + low) / 2.0, (high - low) / 2.0
@@ -161,7 +169,7 @@ class SafetyShield:
         check_world(world)
         accel_max = max(self.action_high[0], a_star[0])
         road = self._road(world)
-        model = BarrierModel.build(world, road, self.lam, self.cover, accel_max)
+        model = BarrierModel.build(world, road, self.lam, self.cover, accel_max, self.lookahead)
         g, jac = model.linearise(a_star)
         in_box = bool(np.all(a_star >= self.action_low) and np.all(a_star <= self.action_high))
         if in_box and g.max() <= 0.0:

@@ -16,7 +16,7 @@ import os
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -52,9 +52,10 @@ class EvalSettings:
     seed: int
     policies: dict[str, str]  # variant ("safe", "nosafe") -> path
     policy_sha256: dict[str, str]
+    definitions: dict[str, dict[str, Any]]  # method -> how it drives (policy, lam, lookahead)
 
     def comparable(self) -> dict[str, Any]:
-        return {"density": self.density, "seed": self.seed, "policy_sha256": self.policy_sha256}
+        return {"density": self.density, "seed": self.seed}
 
 
 def make_settings(
@@ -73,7 +74,12 @@ def make_settings(
         seed=seed,
         policies={v: str(policies[v]) for v in variants},
         policy_sha256={v: _sha256(policies[v]) for v in variants},
+        definitions={m: _definition(BY_NAME[m]) for m in methods},
     )
+
+
+def _definition(method: Method) -> dict[str, Any]:
+    return {"policy": method.policy, "lam": method.lam, "lookahead": list(method.lookahead)}
 
 
 def _sha256(path: Path) -> str:
@@ -108,7 +114,10 @@ def method_driver(method: Method, env: Any, policies: dict[str, Any]) -> Any:
 
     if method.policy is None:
         return BaselineDriver(GapAcceptanceController(env.unwrapped.geometry))
-    shield = None if method.lam is None else SafetyShield(lam=method.lam, footprint=True)
+    if method.lam is None:
+        shield = None
+    else:
+        shield = SafetyShield(lam=method.lam, footprint=True, lookahead=method.lookahead)
     return PolicyDriver(policies[method.policy], shield)
 
 
@@ -137,6 +146,7 @@ class TrialLog:
                         f"{out}: holds trials with another {key} ({previous.get(key)!r}); "
                         "use another --out"
                     )
+            settings = _same_definitions(out, previous, settings)
         saved.write_text(json.dumps(asdict(settings), indent=2) + "\n")
         self.results = self.read_trials(out / TRIALS_FILE)
 
@@ -167,6 +177,36 @@ class TrialLog:
         with open(self.out / TRIALS_FILE, "a") as f:
             f.write(json.dumps(result) + "\n")
         self.results.append(TrialResult(**result))
+
+
+def _same_definitions(out: Path, previous: dict[str, Any], settings: EvalSettings) -> EvalSettings:
+    """Refuse to continue trials of a method that now drives differently or of a policy file
+    that changed; keep what was saved of the methods and policies this run does not use."""
+    saved = previous.get("definitions")
+    if not isinstance(saved, dict):
+        raise EvalError(
+            f"{out}: written by an earlier pabal eval that did not record how each method "
+            "drives; use another --out"
+        )
+    for name, definition in settings.definitions.items():
+        if name in saved and saved[name] != definition:
+            raise EvalError(
+                f"{out}: holds trials of {name} driven as {saved[name]}, now {definition}; "
+                "use another --out"
+            )
+    digests = previous.get("policy_sha256") or {}
+    for variant, digest in settings.policy_sha256.items():
+        if variant in digests and digests[variant] != digest:
+            raise EvalError(
+                f"{out}: holds trials of another {variant} policy (SHA-256 {digests[variant]}); "
+                "use another --out"
+            )
+    return replace(
+        settings,
+        definitions={**saved, **settings.definitions},
+        policies={**(previous.get("policies") or {}), **settings.policies},
+        policy_sha256={**digests, **settings.policy_sha256},
+    )
 
 
 def _read_json(path: Path) -> dict[str, Any]:

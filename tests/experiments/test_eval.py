@@ -3,6 +3,7 @@ the report, and clear errors on bad input."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -70,6 +71,36 @@ def test_another_evaluation_in_the_same_directory_is_refused(tmp_path, policies)
         TrialLog(tmp_path / "out", make_settings(["gap-acceptance"], "dense", 0, policies))
 
 
+def test_a_method_that_now_drives_differently_is_refused(tmp_path, policies, monkeypatch):
+    settings = make_settings(["sdsac-0.5", "gap-acceptance"], "sparse", 0, policies)
+    TrialLog(tmp_path / "out", settings)
+    changed = dataclasses.replace(evaluate.BY_NAME["sdsac-0.5"], lookahead=(0.9,))
+    monkeypatch.setitem(evaluate.BY_NAME, "sdsac-0.5", changed)
+    with pytest.raises(EvalError, match=r"sdsac-0\.5 driven as .*'lookahead': \[0\.3\]"):
+        TrialLog(tmp_path / "out", make_settings(["sdsac-0.5"], "sparse", 0, policies))
+    # A method that did not change continues, and the other's definition is kept.
+    TrialLog(tmp_path / "out", make_settings(["gap-acceptance"], "sparse", 0, policies))
+    saved = json.loads((tmp_path / "out" / "settings.json").read_text())["definitions"]
+    assert saved["sdsac-0.5"]["lookahead"] == [0.3]
+
+
+def test_another_policy_file_is_refused(tmp_path, policies):
+    TrialLog(tmp_path / "out", make_settings(["dsac-safe"], "sparse", 0, policies))
+    other = {**policies, "safe": tiny_policy_file(tmp_path / "other.pt", seed=9)}
+    with pytest.raises(EvalError, match="another safe policy"):
+        TrialLog(tmp_path / "out", make_settings(["dsac-safe"], "sparse", 0, other))
+
+
+def test_an_evaluation_without_definitions_is_refused(tmp_path, policies):
+    TrialLog(tmp_path / "out", make_settings(["gap-acceptance"], "sparse", 0, policies))
+    path = tmp_path / "out" / "settings.json"
+    old = json.loads(path.read_text())
+    del old["definitions"]
+    path.write_text(json.dumps(old))
+    with pytest.raises(EvalError, match="did not record how each method drives"):
+        TrialLog(tmp_path / "out", make_settings(["gap-acceptance"], "sparse", 0, policies))
+
+
 def test_cli_runs_workers_and_writes_the_report(tmp_path, policies, capsys):
     out = tmp_path / "eval"
     argv = ["eval", "--trials", "2", "--workers", "2", "--density", "sparse", "--out", str(out)]
@@ -115,8 +146,8 @@ def test_bad_arguments_are_argparse_errors(argv):
 
 def test_all_methods_by_default():
     assert evaluate.ALL_METHODS == [
-        "sdsac-0.1", "sdsac-0.3", "sdsac-0.5", "sdsac-0.9", "dsac-safe", "dsac-nosafe",
-        "gap-acceptance",
+        "sdsac-0.1", "sdsac-0.3", "sdsac-0.5", "sdsac-0.9", "sdsac-0.5-onestep", "dsac-safe",
+        "dsac-nosafe", "gap-acceptance",
     ]  # fmt: skip
 
 

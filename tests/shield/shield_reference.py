@@ -40,30 +40,47 @@ def signed_distance(px: float, py: float, edge: np.ndarray, road_on_left: bool) 
     return sign * best
 
 
-def h_values(world: World, ego_pose: np.ndarray, other_poses: np.ndarray) -> list[float]:
-    """h of Eqs. (14), (15) in the shield's row order, for given ego and others' poses."""
-    ego = circles(*ego_pose[:3], world.ego_length)
+def vehicle_h(world: World, ego_pose: np.ndarray, other_poses: list[np.ndarray]) -> list[float]:
+    """h of Eq. (14) in the shield's row order, for given ego and others' poses."""
     values = []
-    for cx, cy, r in ego:
+    for cx, cy, r in circles(*ego_pose[:3], world.ego_length):
         for pose, other in zip(other_poses, world.others, strict=True):
             for ox, oy, r_o in circles(*pose, other[4]):
                 values.append(r + r_o - math.hypot(cx - ox, cy - oy))
-    for cx, cy, r in ego:
+    return values
+
+
+def road_h(world: World, ego_pose: np.ndarray) -> list[float]:
+    """h of Eq. (15) in the shield's row order."""
+    values = []
+    for cx, cy, r in circles(*ego_pose[:3], world.ego_length):
         values.append(r - signed_distance(cx, cy, world.left_edge, road_on_left=False))
         values.append(r - signed_distance(cx, cy, world.right_edge, road_on_left=True))
     return values
 
 
-def barrier(world: World, action: np.ndarray, lam: float) -> np.ndarray:
-    """g(a) = h(f(s, a)) - (1 - lam) h(s) for every constraint."""
+def ahead(pose: np.ndarray, speed: float, seconds: float) -> np.ndarray:
+    """A pose moved on at constant speed and heading."""
+    x, y, phi = pose[:3]
+    return np.array([x + speed * seconds * math.cos(phi), y + speed * seconds * math.sin(phi), phi])
+
+
+def barrier(
+    world: World, action: np.ndarray, lam: float, lookahead: tuple[float, ...] = ()
+) -> np.ndarray:
+    """g(a) = h(f(s, a)) - (1 - lam) h(s) for every constraint: the vehicle rows at the next
+    step and at each look-ahead time after it, then the road rows at the next step."""
     dt = world.params.dt
-    now = world.others[:, :3]
-    nxt = now + np.stack(
-        [world.others[:, 3] * np.cos(now[:, 2]) * dt, world.others[:, 3] * np.sin(now[:, 2]) * dt,
-         np.zeros(len(now))], axis=1
-    )  # fmt: skip
-    h_now = h_values(world, world.ego_state, now)
-    h_next = h_values(world, bicycle_step(world.ego_state, action, world.params), nxt)
+    nxt = bicycle_step(world.ego_state, action, world.params)
+    h_now, h_next = [], []
+    for tau in (0.0, *lookahead):
+        others_now = [ahead(o, o[3], tau) for o in world.others]
+        others_next = [ahead(o, o[3], dt + tau) for o in world.others]
+        ego_now = ahead(world.ego_state, world.ego_state[3], tau)
+        h_now += vehicle_h(world, ego_now, others_now)
+        h_next += vehicle_h(world, ahead(nxt, nxt[3], tau), others_next)
+    h_now += road_h(world, world.ego_state)
+    h_next += road_h(world, nxt)
     return np.array(h_next) - (1 - lam) * np.array(h_now)
 
 

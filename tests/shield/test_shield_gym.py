@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-from shield_reference import barrier, h_values
+from shield_reference import barrier, road_h, vehicle_h
 
 from pabal.shield import BicycleParams, SafetyShield, World, bicycle_step
 from pabal.shield.gym_wrapper import ShieldWrapper, shielded_policy
@@ -39,7 +39,8 @@ class StoppedCarEnv(gym.Env):
         self.state = bicycle_step(self.state, np.asarray(action, dtype=float), BicycleParams())
         self.t += 1
         world = self.world()
-        worst = max(h_values(world, world.ego_state, world.others[:, :3]))  # > 0: overlap
+        h = vehicle_h(world, world.ego_state, list(world.others[:, :3]))
+        worst = max(h + road_h(world, world.ego_state))  # > 0: overlap
         return self.state.copy(), 0.0, worst > 0.0, self.t >= self.horizon, {"worst_h": worst}
 
     def world(self) -> World:

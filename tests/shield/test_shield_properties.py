@@ -26,13 +26,14 @@ actions = st.tuples(
     st.floats(ACTION_LOW[0], ACTION_HIGH[0]), st.floats(ACTION_LOW[1], ACTION_HIGH[1])
 ).map(np.array)
 lams = st.sampled_from([0.1, 0.5, 1.0])
+lookaheads = st.sampled_from([(), (0.3,), (0.5, 1.5)])
 
 
 @SETTINGS
-@given(world=scenes, action=actions, lam=lams)
-def test_safe_action_comes_back_bit_for_bit_and_unsafe_one_does_not(world, action, lam):
-    result = SafetyShield(lam).correct(world, action)
-    g = barrier(world, action, lam)
+@given(world=scenes, action=actions, lam=lams, lookahead=lookaheads)
+def test_safe_action_comes_back_bit_for_bit_and_unsafe_one_does_not(world, action, lam, lookahead):
+    result = SafetyShield(lam, lookahead=lookahead).correct(world, action)
+    g = barrier(world, action, lam, lookahead)
     if g.max() <= -1e-9:
         assert result.status is Status.UNCHANGED
         assert result.action.tobytes() == action.tobytes()
@@ -41,12 +42,13 @@ def test_safe_action_comes_back_bit_for_bit_and_unsafe_one_does_not(world, actio
 
 
 @SETTINGS
-@given(world=scenes, action=actions, lam=lams)
-def test_corrected_action_meets_every_true_constraint_within_bounds(world, action, lam):
-    result = SafetyShield(lam).correct(world, action)
+@given(world=scenes, action=actions, lam=lams, lookahead=lookaheads)
+def test_corrected_action_meets_every_true_constraint_within_bounds(world, action, lam, lookahead):
+    result = SafetyShield(lam, lookahead=lookahead).correct(world, action)
     assert np.all(result.action >= ACTION_LOW) and np.all(result.action <= ACTION_HIGH)
-    g = barrier(world, result.action, lam)
-    assert len(g) == result.n_constraints == 6 * (6 * len(world.others) + 2)
+    g = barrier(world, result.action, lam, lookahead)
+    blocks = 1 + len(lookahead)
+    assert len(g) == result.n_constraints == 6 * (6 * len(world.others) * blocks + 2)
     assert result.max_violation == pytest.approx(g.max(), abs=1e-9)
     if result.status is Status.CORRECTED:
         assert g.max() <= 1e-6
@@ -55,15 +57,15 @@ def test_corrected_action_meets_every_true_constraint_within_bounds(world, actio
 
 
 @SETTINGS
-@given(world=scenes, action=actions, lam=lams, seed=st.integers(0, 2**32 - 1))
-def test_never_farther_than_a_known_feasible_action(world, action, lam, seed):
+@given(world=scenes, action=actions, lam=lams, lookahead=lookaheads, seed=st.integers(0, 2**32 - 1))
+def test_never_farther_than_a_known_feasible_action(world, action, lam, lookahead, seed):
     """Random actions that meet every constraint bound the correction's distance from a*."""
-    result = SafetyShield(lam).correct(world, action)
+    result = SafetyShield(lam, lookahead=lookahead).correct(world, action)
     if result.status is Status.UNCHANGED:  # distance 0: nothing is nearer
         return
     rng = np.random.default_rng(seed)
     candidates = rng.uniform(ACTION_LOW, ACTION_HIGH, size=(20, 2))
-    feasible = [a for a in candidates if barrier(world, a, lam).max() <= 0.0]
+    feasible = [a for a in candidates if barrier(world, a, lam, lookahead).max() <= 0.0]
     if feasible:
         assert result.status is not Status.INFEASIBLE
         nearest = min(metric_dist(world, a, action) for a in feasible)
@@ -73,14 +75,14 @@ def test_never_farther_than_a_known_feasible_action(world, action, lam, seed):
 
 
 @SETTINGS
-@given(world=scenes, action=actions, lam=lams)
-def test_pruning_does_not_change_the_answer(world, action, lam, monkeypatch):
+@given(world=scenes, action=actions, lam=lams, lookahead=lookaheads)
+def test_pruning_does_not_change_the_answer(world, action, lam, lookahead, monkeypatch):
     """Rows dropped from the QP could not bind: every row gives the same action, up to the
     SQP's stopping tolerance (the iterates differ at the level of the QP solver's accuracy)."""
-    pruned = SafetyShield(lam).correct(world, action)
+    pruned = SafetyShield(lam, lookahead=lookahead).correct(world, action)
     with monkeypatch.context() as patch:
         patch.setattr("pabal.shield.core._reachable", lambda g, *_: np.ones(len(g), dtype=bool))
-        full = SafetyShield(lam).correct(world, action)
+        full = SafetyShield(lam, lookahead=lookahead).correct(world, action)
     assert pruned.status is full.status
     np.testing.assert_allclose(pruned.action / HALF_RANGE, full.action / HALF_RANGE, atol=2e-3)
 

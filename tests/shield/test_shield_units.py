@@ -165,7 +165,14 @@ def test_ill_shaped_world_is_a_value_error(change, message):
 
 @pytest.mark.parametrize(
     "kwargs",
-    [{"lam": 0.0}, {"lam": 1.5}, {"margin": -0.1}, {"action_low": np.array([1.0, 1.0])}],
+    [
+        {"lam": 0.0},
+        {"lam": 1.5},
+        {"margin": -0.1},
+        {"action_low": np.array([1.0, 1.0])},
+        {"lookahead": (0.3, 0.0)},
+        {"lookahead": (float("nan"),)},
+    ],
 )
 def test_bad_settings_are_a_value_error(kwargs):
     with pytest.raises(ValueError):
@@ -233,3 +240,51 @@ def test_footprint_shield_keeps_the_rectangle_on_the_road():
         c, s = np.cos(state[2]), np.sin(state[2])
         corners_y = state[1] + np.array([2.5 * s + c, 2.5 * s - c, -2.5 * s + c, -2.5 * s - c])
         assert corners_y.min() >= -5.0 and corners_y.max() <= 5.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n_others=st.integers(1, 6),
+    curved=st.booleans(),
+    u=st.tuples(st.floats(-0.95, 0.95), st.floats(-0.95, 0.95)),
+)
+def test_lookahead_rows_and_jacobian_match_the_reference(seed, n_others, curved, u):
+    world = random_scene(seed, n_others, curved)
+    action = np.array(u) * np.array([3.0, 0.7])
+    if abs(world.ego_state[3] + action[0] * PARAMS.dt) < 1e-3:  # the speed clamp's kink
+        return
+    road = RoadEdges.build(world.left_edge, world.right_edge)
+    model = BarrierModel.build(world, road, 0.5, CircleCover(), 3.0, (0.3, 1.0))
+    g, jac = model.linearise(action)
+    np.testing.assert_allclose(g, barrier(world, action, 0.5, (0.3, 1.0)), atol=1e-9)
+    eps = 1e-6
+    numeric = np.stack(
+        [
+            (model.linearise(action + e)[0] - model.linearise(action - e)[0]) / (2 * eps)
+            for e in np.eye(2) * eps
+        ],
+        axis=1,
+    )
+    # Rows at a kink of the signed distance (nearest point jumping segment) are not smooth.
+    smooth = np.abs(jac - numeric).max(axis=1) < 1e-4
+    assert smooth.mean() > 0.95
+    # Every row the batch scan evaluates agrees with the full linearisation where it matters.
+    batch = model.max_violation_batch(action[None])[0]
+    assert batch <= g.max() + 1e-9 and (batch > 0) == (g.max() > 0)
+
+
+def test_lookahead_sees_a_faster_car_closing_from_behind():
+    """A car 12 m behind in the lane the ego is entering, 10 m/s faster: the one-step barrier
+    lets the ego go on into the lane, a 1 s look-ahead does not."""
+    left = np.array([[-200.0, 3.75], [200.0, 3.75]])
+    right = np.array([[-200.0, -3.75], [200.0, -3.75]])
+    ego = np.array([0.0, -1.2, 0.08, 14.0])
+    others = np.array([[-12.0, 1.875, 0.0, 24.0, 5.0, 1.8]])
+    world = World(ego, 5.0, 1.8, others, left, right)
+    keep_going = np.array([0.0, 0.0])
+    assert SafetyShield(0.5).correct(world, keep_going).status is Status.UNCHANGED
+    result = SafetyShield(0.5, lookahead=(1.0,)).correct(world, keep_going)
+    assert result.status is Status.CORRECTED
+    assert result.action[1] < 0.0 or result.action[0] > 0.0  # steers away or speeds up
+    assert barrier(world, result.action, 0.5, (1.0,)).max() <= 1e-6
