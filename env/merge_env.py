@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar
@@ -40,6 +41,7 @@ from pabal.env.observation import (
     fill_slots,
     lane_end_distance,
 )
+from pabal.env.render import EGO_COLOR
 from pabal.env.reward import (
     READINGS,
     Outcome,
@@ -64,6 +66,15 @@ from pabal.shield.dynamics import ACTION_HIGH, ACTION_LOW, BicycleParams, bicycl
 from pabal.shield.world import World
 
 EGO_ID = "ego"
+GUI_VIEW = "View #0"  # sumo-gui's first view, which follows the ego in render_mode "human"
+GUI_ZOOM = 300.0  # percent: the ego and about 60 m around it
+SCREENSHOT_TIMEOUT_S = 10.0
+# sumo-gui's look: vehicles drawn as cars in their type's colour on a real-world palette.
+GUI_SETTINGS = """<viewsettings>
+  <scheme name="real world"/>
+  <delay value="0"/>
+</viewsettings>
+"""
 CONTEXT_RANGE = 1000.0  # m around the ego: the whole network, so a reset never needs a new query
 _REACH = SENSING_RANGE + 15.0  # m: a front this far off can still be a centre within range
 _CMD_GET_VEHICLE_VARIABLE, _VAR_SPEED, _VAR_POSITION, _VAR_ANGLE = 0xA4, 0x40, 0x42, 0x43
@@ -175,6 +186,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         self._settled = 0  # consecutive steps of a settled merge
         self._distance = 0.0
         self._episode_over = True
+        self._step_due = 0.0  # monotonic time of the next step in sumo-gui
 
     # --- SUMO plumbing -------------------------------------------------------------------------
 
@@ -198,7 +210,10 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.lateral_resolution is not None:
             args += ["--lateral-resolution", f"{self.lateral_resolution}"]
         if self.render_mode == "human":
-            args += ["--start", "true", "--delay", "100"]
+            # No --delay: the warm-up runs at full speed; the env keeps the episode to real time.
+            settings = cached_text(self._files.directory, "gui", ".xml", GUI_SETTINGS)
+            args += ["--start", "true", "--quit-on-end", "true", "--window-size", "1280,800"]
+            args += ["--gui-settings-file", str(settings)]
         return args
 
     @property
@@ -235,7 +250,18 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             CONTEXT_RANGE,
             [_VAR_POSITION, _VAR_ANGLE, _VAR_SPEED],
         )
+        if self.render_mode == "human":
+            self._dress_gui()
         self._needs_reload = False
+
+    def _dress_gui(self) -> None:
+        """Colour the vehicles as `render` does and follow the ego in sumo-gui."""
+        api = self._api
+        for vtype in self.fleet:
+            api.vehicletype.setColor(vtype.name, _rgba(vtype.color))
+        api.vehicle.setColor(EGO_ID, _rgba(EGO_COLOR))
+        api.gui.trackVehicle(GUI_VIEW, EGO_ID)
+        api.gui.setZoom(GUI_VIEW, GUI_ZOOM)
 
     def _open(self, seed: int) -> None:
         self._session = SumoSession(
@@ -469,7 +495,16 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         truncated = timeout and self.reading == "paper"
         terminated = self._outcome is not Outcome.RUNNING and not truncated
         self._episode_over = terminated or truncated
+        if self.render_mode == "human":
+            self._keep_real_time()
         return obs, terms.total, terminated, truncated, self._info(terms, lane)
+
+    def _keep_real_time(self) -> None:
+        """In sumo-gui, one step per dt of wall clock, as the simulation would look."""
+        now = time.monotonic()
+        if self._step_due > now:
+            time.sleep(self._step_due - now)
+        self._step_due = max(self._step_due, now) + self.params.dt
 
     def world(self) -> World:
         """The current world near the ego, in plain numpy, for `pabal.shield`.
@@ -510,6 +545,26 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             self._outcome.value,
         )
 
+    def screenshot(self, path: str | os.PathLike[str]) -> None:
+        """Save sumo-gui's view of the scene as it ended (render_mode "human") to an image file.
+
+        SUMO writes it after one more simulation step, so it is taken only once the episode is
+        over, when that step changes nothing the env still reads."""
+        if self.render_mode != "human":
+            raise RuntimeError("screenshot() needs render_mode='human' (sumo-gui)")
+        if not self._episode_over:
+            raise RuntimeError("screenshot() is taken once the episode is over")
+        api = self._api
+        target = Path(path)
+        target.unlink(missing_ok=True)
+        api.gui.screenshot(GUI_VIEW, os.fspath(target))
+        api.simulationStep()
+        deadline = time.monotonic() + SCREENSHOT_TIMEOUT_S  # sumo-gui writes it on its own thread
+        while not (target.exists() and target.stat().st_size) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not target.exists():
+            raise SumoError(f"sumo-gui did not write {target}")
+
     def close(self) -> None:
         """Stop SUMO; a later `reset` starts it again."""
         if self._session is not None:
@@ -517,6 +572,11 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             self._session = None
         self._needs_reload = self._episode_over = True
         super().close()
+
+
+def _rgba(color: Sequence[float]) -> tuple[int, int, int, int]:
+    r, g, b = (round(255 * c) for c in color)
+    return (r, g, b, 255)
 
 
 def _finite_state(state: Sequence[float]) -> np.ndarray:

@@ -7,6 +7,8 @@ labelled and can run side by side, and TraCI is the only way to drive sumo-gui.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import itertools
 import os
 import threading
@@ -43,7 +45,9 @@ class SumoSession:
         else:
             import traci
 
-            traci.start([binary, *args], label=self.name)
+            # traci prints " Retrying in 1 seconds" while SUMO starts listening; failures raise.
+            with contextlib.redirect_stdout(io.StringIO()):
+                traci.start([binary, *args], label=self.name)
             self.api = traci.getConnection(self.name)
 
     def _start_libsumo(self, binary: str, args: list[str]) -> Any:

@@ -39,7 +39,8 @@ from matplotlib.patches import Patch
 import pabal.env
 from pabal.env import SumoError
 from pabal.env.render import EGO_COLOR
-from pabal.experiments.animation import write_gif
+from pabal.experiments.animation import write_animations
+from pabal.experiments.methods import SHIELD_LOOKAHEAD
 from pabal.experiments.policy_file import PolicyFile, PolicyFileError, read_policy
 from pabal.experiments.trials import Driver, PolicyDriver
 from pabal.shield import ACTION_HIGH, ACTION_LOW, BicycleParams, SafetyShield, Status
@@ -90,6 +91,7 @@ class DemoResult:
     density: str
     seed: int
     lam: float | None
+    lookahead: tuple[float, ...]  # the shield's look-ahead times (s); () one-step or no shield
     outcome: str
     sim_time: float
     steps: int
@@ -98,7 +100,7 @@ class DemoResult:
     final_state: tuple[float, float, float, float]  # [x, y, heading, speed] at the end
     snapshots_png: Path
     states_png: Path
-    animation_gif: Path
+    animation_gif: Path  # and an MP4 beside it, where ffmpeg is found
     trace_json: Path
     trace: tuple[StepRecord, ...]
 
@@ -118,10 +120,12 @@ class DemoResult:
 
     @property
     def files(self) -> tuple[Path, ...]:
-        return (self.snapshots_png, self.states_png, self.animation_gif, self.trace_json)
+        mp4 = self.animation_gif.with_suffix(".mp4")
+        videos = (self.animation_gif, mp4) if mp4.exists() else (self.animation_gif,)
+        return (self.snapshots_png, self.states_png, *videos, self.trace_json)
 
     def summary_line(self) -> str:
-        shield = "no shield" if self.lam is None else f"shield lambda={self.lam:g}"
+        shield = shield_words(self.lam, self.lookahead)
         files = ", ".join(str(p) for p in self.files)
         return (
             f"{self.density}, seed {self.seed}, {shield}: {self.outcome} at {self.sim_time:.1f} s "
@@ -130,6 +134,13 @@ class DemoResult:
             f"{self.max_abs_steer_deg:.1f} deg, {self.accel_sign_flips} a_x sign flips; "
             f"wrote {files}"
         )
+
+
+def shield_words(lam: float | None, lookahead: tuple[float, ...]) -> str:
+    if lam is None:
+        return "no shield"
+    ahead = ", ".join(f"{t:g}" for t in lookahead)
+    return f"shield lambda={lam:g}, " + (f"look-ahead {ahead} s" if ahead else "one-step")
 
 
 @dataclass(frozen=True)
@@ -141,38 +152,60 @@ class Episode:
 
 
 def run_demo(
-    policy: PolicyFile, *, density: str, seed: int, lam: float | None, out_dir: Path
+    policy: PolicyFile,
+    *,
+    density: str,
+    seed: int,
+    lam: float | None,
+    out_dir: Path,
+    lookahead: tuple[float, ...] = SHIELD_LOOKAHEAD,
 ) -> DemoResult:
-    """Drive one episode with `policy` (shielded with `lam`, or unshielded if None), write the
-    snapshots, the state plots and the trace to `out_dir`."""
+    """Drive one episode with `policy` (shielded with `lam` and `lookahead`, or unshielded if
+    `lam` is None), write the snapshots, the state plots and the trace to `out_dir`."""
     if density not in DENSITIES:
         raise ValueError(f"density must be one of {DENSITIES}, got {density!r}")
     env = gym.make(pabal.env.ENV_ID, **_env_kwargs(policy.trained, density))
     try:
-        _check_fits(policy, env)
-        shield = None if lam is None else SafetyShield(lam=lam, footprint=True)
-        episode = drive(env, PolicyDriver(policy, shield), seed)
+        episode = drive(env, policy_driver(policy, env, lam, lookahead), seed)
         fleet = [(t.name, t.color) for t in env.unwrapped.fleet]
     finally:
         env.close()
     out_dir.mkdir(parents=True, exist_ok=True)
-    result = _result(episode, density, seed, lam, out_dir)
+    result = _result(episode, density, seed, lam, lookahead, out_dir)
     title = _title(result)
     plot_snapshots(pick_frames(episode.frames, SNAPSHOTS), fleet, title, result.snapshots_png)
     plot_states(result.trace, result.final_state, title, result.states_png)
-    write_gif(episode.images, result.trace, title, result.animation_gif)
+    result.animation_gif.with_suffix(".mp4").unlink(missing_ok=True)  # not from an older run
+    write_animations(episode.images, result.trace, title, result.animation_gif)
     _write_json(result, policy, episode.info["distance"])
     return result
 
 
+def policy_driver(
+    policy: PolicyFile, env: gym.Env, lam: float | None, lookahead: tuple[float, ...]
+) -> PolicyDriver:
+    """`policy` through the shield (or unshielded if `lam` is None), checked to fit `env`."""
+    _check_fits(policy, env)
+    shield = None
+    if lam is not None:
+        shield = SafetyShield(lam=lam, footprint=True, lookahead=lookahead)
+    return PolicyDriver(policy, shield)
+
+
 def _result(
-    episode: Episode, density: str, seed: int, lam: float | None, out_dir: Path
+    episode: Episode,
+    density: str,
+    seed: int,
+    lam: float | None,
+    lookahead: tuple[float, ...],
+    out_dir: Path,
 ) -> DemoResult:
     trace = episode.trace
     return DemoResult(
         density=density,
         seed=seed,
         lam=lam,
+        lookahead=lookahead if lam is not None else (),
         outcome=episode.info["outcome"],
         sim_time=round(episode.info["sim_time"], 6),
         steps=len(trace),
@@ -356,6 +389,7 @@ def _write_json(result: DemoResult, policy: PolicyFile, distance: float) -> None
         "seed": result.seed,
         "shield": result.lam is not None,
         "lam": result.lam,
+        "lookahead": list(result.lookahead),
         "policy": str(policy.path),
         "trained": {k: v for k, v in policy.trained.items() if k != "config_yaml"},
         "outcome": result.outcome,
@@ -407,21 +441,61 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-shield", action="store_true", help="apply the policy's action uncorrected"
     )
     parser.add_argument(
+        "--lookahead",
+        type=lookahead_times,
+        default=SHIELD_LOOKAHEAD,
+        help="the shield's look-ahead times in s, comma-separated, or 0 for the paper's "
+        f"one-step barrier (default: {','.join(map(str, SHIELD_LOOKAHEAD))})",
+    )
+    add_gui_arguments(parser)
+    parser.add_argument(
         "--out", type=Path, default=Path("demo"), help="output directory (default: demo/)"
+    )
+
+
+def lookahead_times(text: str) -> tuple[float, ...]:
+    """'0.3' or '0.3,1' to seconds; '0' is the paper's one-step barrier, ()."""
+    try:
+        times = tuple(float(t) for t in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of seconds: {text!r}") from None
+    if times == (0.0,):
+        return ()
+    if not all(math.isfinite(t) and t > 0.0 for t in times):
+        raise argparse.ArgumentTypeError(f"look-ahead times must be > 0 s (or 0 alone): {text}")
+    return times
+
+
+def add_gui_arguments(parser: argparse.ArgumentParser) -> None:
+    """`--gui` and `--screenshot`, shared with `pabal replay`."""
+    parser.add_argument(
+        "--gui",
+        action="store_true",
+        help="drive the same scene in sumo-gui (needs a display) instead of writing files",
+    )
+    parser.add_argument(
+        "--screenshot", type=Path, help="with --gui: save sumo-gui's last frame to this file"
     )
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the demonstration `add_arguments` describes; 0 when written, 2 on a bad policy, 1 if
-    SUMO fails."""
+    SUMO fails (or no display for --gui)."""
+    lam = None if args.no_shield else args.lam
+    if args.screenshot and not args.gui:
+        print("pabal demo: error: --screenshot needs --gui", file=sys.stderr)
+        return 2
     try:
         policy = read_policy(args.policy)
+        if args.gui:
+            return _run_gui(policy, args, lam)
         result = run_demo(
             policy,
             density=args.density,
             seed=args.seed,
-            lam=None if args.no_shield else args.lam,
+            lam=lam,
             out_dir=args.out,
+            lookahead=args.lookahead,
         )
     except (PolicyFileError, DemoError) as exc:
         one_line = " ".join(str(exc).split())  # torch's unpickling errors span several lines
@@ -431,4 +505,18 @@ def run(args: argparse.Namespace) -> int:
         print(f"pabal demo: error: {exc}", file=sys.stderr)
         return 1
     print(result.summary_line())
+    return 0
+
+
+def _run_gui(policy: PolicyFile, args: argparse.Namespace, lam: float | None) -> int:
+    from pabal.experiments.gui import watch
+
+    watched = watch(
+        _env_kwargs(policy.trained, args.density),
+        lambda env: policy_driver(policy, env, lam, args.lookahead),
+        args.seed,
+        args.screenshot,
+    )
+    shield = shield_words(lam, args.lookahead)
+    print(f"{args.density}, seed {args.seed}, {shield}: {watched.describe()}")
     return 0

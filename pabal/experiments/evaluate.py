@@ -74,11 +74,12 @@ def make_settings(
         seed=seed,
         policies={v: str(policies[v]) for v in variants},
         policy_sha256={v: _sha256(policies[v]) for v in variants},
-        definitions={m: _definition(BY_NAME[m]) for m in methods},
+        definitions={m: method_definition(BY_NAME[m]) for m in methods},
     )
 
 
-def _definition(method: Method) -> dict[str, Any]:
+def method_definition(method: Method) -> dict[str, Any]:
+    """How `method` drives, as saved with its trials."""
     return {"policy": method.policy, "lam": method.lam, "lookahead": list(method.lookahead)}
 
 

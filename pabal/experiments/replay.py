@@ -14,17 +14,20 @@ import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 
 import pabal.env
-from pabal.experiments.animation import write_gif
-from pabal.experiments.demo import drive
+from pabal.env import SumoError
+from pabal.experiments.animation import write_animations
+from pabal.experiments.demo import add_gui_arguments, drive
 from pabal.experiments.evaluate import (
     SETTINGS_FILE,
     TRIALS_FILE,
     EvalError,
     TrialLog,
+    method_definition,
     method_driver,
 )
 from pabal.experiments.methods import BY_NAME
@@ -40,7 +43,7 @@ class Replay:
     outcome: str
     steps: int
     interventions: int
-    animation_gif: Path
+    animations: tuple[Path, ...]  # the GIF, and the MP4 where ffmpeg is found
 
     @property
     def reproduced(self) -> bool:
@@ -69,30 +72,54 @@ def _seed(trial: TrialResult) -> int:
     return trial.seed
 
 
-def replay(eval_dir: Path, method: str, index: int, out_dir: Path) -> Replay:
+@dataclass(frozen=True)
+class Recorded:
+    """A trial and what is needed to drive it again."""
+
+    trial: TrialResult
+    density: str
+    policies: dict[str, Any]
+
+    def driver(self, method: str, env: gym.Env) -> Any:
+        return method_driver(BY_NAME[method], env, self.policies)
+
+
+def load(eval_dir: Path, method: str, index: int) -> Recorded:
+    """The trial, refused if its method now drives differently or a policy file changed."""
     trial = find_trial(eval_dir, method, index)
     settings = json.loads((eval_dir / SETTINGS_FILE).read_text())
+    recorded = (settings.get("definitions") or {}).get(method)
+    if recorded != method_definition(BY_NAME[method]):
+        raise EvalError(
+            f"{eval_dir}: {method} was evaluated as {recorded}, it now drives as "
+            f"{method_definition(BY_NAME[method])}; it cannot be replayed"
+        )
     policies = {}
     for variant, path in settings["policies"].items():
         digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
         if digest != settings["policy_sha256"][variant]:
             raise EvalError(f"{path}: changed since the evaluation; it cannot be replayed")
         policies[variant] = read_policy(Path(path))
-    env = gym.make(pabal.env.ENV_ID, density=settings["density"], render_mode="rgb_array")
+    return Recorded(trial, settings["density"], policies)
+
+
+def replay(eval_dir: Path, method: str, index: int, out_dir: Path) -> Replay:
+    rec = load(eval_dir, method, index)
+    env = gym.make(pabal.env.ENV_ID, density=rec.density, render_mode="rgb_array")
     try:
-        episode = drive(env, method_driver(BY_NAME[method], env, policies), trial.seed)
+        episode = drive(env, rec.driver(method, env), rec.trial.seed)
     finally:
         env.close()
     out_dir.mkdir(parents=True, exist_ok=True)
     gif = out_dir / f"{method}-{index}.gif"
     outcome = episode.info["outcome"]
     title = (
-        f"{BY_NAME[method].label}, trial {index} (seed {trial.seed}, {settings['density']}): "
+        f"{BY_NAME[method].label}, trial {index} (seed {rec.trial.seed}, {rec.density}): "
         f"{outcome} at t = {len(episode.trace) * 0.1:.1f} s"
     )
-    write_gif(episode.images, episode.trace, title, gif)
+    files = write_animations(episode.images, episode.trace, title, gif)
     interventions = sum(s.intervened for s in episode.trace)
-    return Replay(trial, outcome, len(episode.trace), interventions, gif)
+    return Replay(rec.trial, outcome, len(episode.trace), interventions, files)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -100,14 +127,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", required=True, help=f"one of: {', '.join(BY_NAME)}")
     parser.add_argument("--trial", type=int, required=True, help="index in scene order, from 0")
     parser.add_argument("--out", type=Path, default=Path("replay"), help="(default: replay/)")
+    add_gui_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.screenshot and not args.gui:
+        print("pabal replay: error: --screenshot needs --gui")
+        return EXIT_BAD_INPUT
     try:
+        if args.gui:
+            return _run_gui(args)
         result = replay(args.eval_dir, args.method, args.trial, args.out)
     except (EvalError, OSError, KeyError, json.JSONDecodeError) as exc:
         print(f"pabal replay: error: {exc}")
         return EXIT_BAD_INPUT
+    except SumoError as exc:
+        print(f"pabal replay: error: {exc}")
+        return EXIT_FAILED
     r = result.recorded
     seconds = result.steps * 0.1
     line = (
@@ -117,8 +153,29 @@ def run(args: argparse.Namespace) -> int:
     if not result.reproduced:
         print(
             f"{line}; NOT as recorded ({r.outcome} in {r.steps} steps, {r.interventions} "
-            f"interventions); wrote {result.animation_gif}"
+            f"interventions); wrote {_names(result.animations)}"
         )
         return EXIT_FAILED
-    print(f"{line}, as recorded; wrote {result.animation_gif}")
+    print(f"{line}, as recorded; wrote {_names(result.animations)}")
     return EXIT_OK
+
+
+def _names(paths: tuple[Path, ...]) -> str:
+    return ", ".join(map(str, paths))
+
+
+def _run_gui(args: argparse.Namespace) -> int:
+    from pabal.experiments.gui import watch
+
+    rec = load(args.eval_dir, args.method, args.trial)
+    watched = watch(
+        {"density": rec.density},
+        lambda env: rec.driver(args.method, env),
+        rec.trial.seed,
+        args.screenshot,
+    )
+    r = rec.trial
+    same = (watched.outcome, watched.steps) == (r.outcome, r.steps)
+    verdict = "as recorded" if same else f"NOT as recorded ({r.outcome} in {r.steps} steps)"
+    print(f"{args.method} trial {args.trial} (seed {r.seed}): {watched.describe()}, {verdict}")
+    return EXIT_OK if same else EXIT_FAILED

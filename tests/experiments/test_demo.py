@@ -129,6 +129,35 @@ def test_the_animation_plays_every_step_with_its_actions_and_the_shields_status(
     assert red == [s.intervened for s in result.trace]
 
 
+def test_the_mp4_has_the_gifs_frames_in_real_time(
+    shielded: tuple[DemoResult, list[ShieldResult]],
+):
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    result, _ = shielded
+    mp4 = result.animation_gif.with_suffix(".mp4")
+    assert mp4 in result.files and mp4.stat().st_size < 3_000_000
+    reader = imageio_ffmpeg.read_frames(str(mp4))
+    meta = next(reader)
+    assert meta["fps"] == 10 and meta["size"][0] == 960 and meta["codec"] == "h264"
+    frames = [np.frombuffer(f, np.uint8).reshape(meta["size"][1], 960, 3) for f in reader]
+    assert len(frames) == result.steps
+    with Image.open(result.animation_gif) as gif:
+        gif.seek(result.steps // 2)
+        middle = np.asarray(gif.convert("RGB"), dtype=np.int16)
+    video = frames[result.steps // 2][: middle.shape[0]].astype(np.int16)
+    assert np.abs(video - middle).mean() < 12  # the same picture, up to compression
+
+
+def test_without_ffmpeg_only_the_gif_is_written(tmp_path, monkeypatch):
+    monkeypatch.setattr(animation, "find_ffmpeg", lambda: None)
+    image = np.full((40, 60, 3), 200, np.uint8)
+    steps = [
+        StepRecord(0.1 * i, 0, 0, 0, 10.0, (0.0, 0.0), (0.0, 0.0), "unchanged") for i in range(3)
+    ]
+    written = animation.write_animations([image] * 3, steps, "t", tmp_path / "a.gif")
+    assert written == (tmp_path / "a.gif",) and not (tmp_path / "a.mp4").exists()
+
+
 def test_captions_name_the_actions_and_the_shield():
     step = StepRecord(1.5, 0.0, 0.0, 0.0, 12.25, (1.0, 0.05), (0.5, -0.05), "corrected")
     text = animation.caption(step)
@@ -144,7 +173,7 @@ def test_smoothness_figures_count_sign_flips_and_the_largest_wheel_angle():
         step(a, d) for a, d in [(1.0, 0.1), (-1.0, -0.2), (0.01, 0.0), (-0.5, 0.0), (2.0, 0.0)]
     )
     paths = (Path(), Path(), Path(), Path())
-    result = DemoResult("sparse", 0, None, "success", 0.5, 5, 0, 0, (0, 0, 0, 0), *paths, trace)
+    result = DemoResult("sparse", 0, None, (), "success", 0.5, 5, 0, 0, (0, 0, 0, 0), *paths, trace)
     assert result.accel_sign_flips == 2  # +, -, (0.01 ignored), -, +
     assert result.max_abs_steer_deg == pytest.approx(np.degrees(0.2))
 
@@ -201,6 +230,7 @@ def test_cli_runs_and_prints_one_summary_line(
         "demo-sparse-states.png",
         "demo-sparse.gif",
         "demo-sparse.json",
+        *(["demo-sparse.mp4"] if animation.find_ffmpeg() else []),
     ]
 
 

@@ -69,6 +69,18 @@ def test_a_changed_policy_is_refused(evaluated, tmp_path, capsys):
     assert "changed since the evaluation" in capsys.readouterr().out
 
 
+def test_a_method_evaluated_with_another_definition_is_refused(evaluated, tmp_path, capsys):
+    copy = tmp_path / "eval"
+    copy.mkdir()
+    for name in ("trials.jsonl", "settings.json"):
+        (copy / name).write_text((evaluated / "eval" / name).read_text())
+    settings = json.loads((copy / "settings.json").read_text())
+    settings["definitions"]["sdsac-0.5"]["lookahead"] = []
+    (copy / "settings.json").write_text(json.dumps(settings))
+    assert main(["replay", str(copy), "--method", "sdsac-0.5", "--trial", "0"]) == 2
+    assert "cannot be replayed" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize(
     ("method", "trial", "message"),
     [("dsac-fast", 0, "unknown method"), ("gap-acceptance", 2, "has 2 trials")],
