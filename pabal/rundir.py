@@ -29,6 +29,7 @@ EVENT_LINES: dict[str, str] = {
     "exited": "{process} exited with {code}; restart in {restart_in_s:.1f}s",
     "restarted": "{process} restarted ({restarts})",
     "hung": "{process} sent no heartbeat for {silent_s:.1f}s; killed",
+    "fork_server_exited": "the fork server (pid {pid}) exited; workers start as new interpreters",
     "budget_reached": "budget reached at updates={updates}",
     "interrupted": "interrupted: writing a final checkpoint",
     "cannot_run": "cannot run: {reason}",

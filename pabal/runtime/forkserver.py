@@ -6,6 +6,11 @@ none itself, so no Zenoh state crosses a fork: every worker opens its own sessio
 interpreter would. Requests and exit reports travel over two pipes as JSON lines. A worker's
 parent is the server, which exits when the launcher's end of the request pipe closes; workers
 see their parent change and stop (`pabal.runtime.worker`).
+
+If the server itself dies, its workers stop the same way; `ForkServer.alive` turns False, each
+worker's exit is reported (as `ORPHANED_EXIT`) once it is gone, and the supervisor starts the
+rest of the run's workers as new interpreters: a new server cannot be forked once the launcher
+has a Zenoh session.
 """
 
 from __future__ import annotations
@@ -26,6 +31,12 @@ PRELOAD = ("torch", "gymnasium", "pabal.runtime.worker", "pabal.env", "pabal.shi
 POLL_S = 0.05
 # The first request waits for the server's imports, on a loaded node too.
 START_TIMEOUT_S = 120.0
+# The exit code reported for a worker that outlived a dead server: its real one went with it.
+ORPHANED_EXIT = 1
+
+
+class ForkServerGone(RuntimeError):
+    """The fork server exited; start workers another way."""
 
 
 class ForkedProcess:
@@ -75,20 +86,28 @@ class ForkServer:
         self._started: dict[int, int] = {}  # request id -> pid
         self._exits: dict[int, int] = {}  # pid -> exit code
         self._next_id = 0
+        self.alive = True
 
     def spawn(self, argv: list[str], log: Path) -> ForkedProcess:
         """Start `argv` (`[python, "-m", module, *args]`) with output appended to `log`."""
         if argv[1:2] != ["-m"]:
             raise ValueError(f"the fork server runs `python -m module` commands, not {argv}")
+        if not self.alive:
+            raise ForkServerGone("the fork server exited")
         request = {"id": self._next_id, "module": argv[2], "args": argv[3:], "log": str(log)}
         self._next_id += 1
         os.write(self._requests, (json.dumps(request) + "\n").encode())
         while request["id"] not in self._started:
             self._read(timeout=START_TIMEOUT_S)
+            if not self.alive:
+                raise ForkServerGone("the fork server exited")
         return ForkedProcess(self, self._started.pop(request["id"]))
 
     def exit_code(self, pid: int) -> int | None:
-        self._read(timeout=0.0)
+        if self.alive:
+            self._read(timeout=0.0)
+        if pid not in self._exits and not self.alive and not _running(pid):
+            self._exits[pid] = ORPHANED_EXIT
         return self._exits.get(pid)
 
     def _read(self, timeout: float) -> None:
@@ -99,7 +118,10 @@ class ForkServer:
             return
         data = os.read(self._replies, 65536)
         if not data:
-            raise RuntimeError("the fork server exited")
+            self.alive = False
+            with contextlib.suppress(ChildProcessError):
+                os.waitpid(self.pid, 0)
+            return
         self._buffer += data
         *lines, self._buffer = self._buffer.split(b"\n")
         for line in lines:
@@ -115,6 +137,15 @@ class ForkServer:
         with contextlib.suppress(ChildProcessError):
             os.waitpid(self.pid, 0)
         os.close(self._replies)
+
+
+def _running(pid: int) -> bool:
+    """Whether `pid` is still a live process (a zombie nobody reaped is not)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state not in ("Z", "X")
 
 
 def _serve(requests: int, replies: int, preload: tuple[str, ...]) -> None:

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pabal.rundir import Event
-from pabal.runtime.forkserver import ForkedProcess, ForkServer
+from pabal.runtime.forkserver import ForkedProcess, ForkServer, ForkServerGone
 
 MAX_BACKOFF_S = 30.0
 # A process that ran this long before dying counts as having been healthy: its backoff and its
@@ -63,6 +63,7 @@ class Supervisor:
         self.stopping = False
         self.fork_workers = fork_workers
         self._forks: ForkServer | None = None
+        self._forks_lost = False  # the fork server died and that was reported
 
     def add(self, name: str, argv: list[str], log: Path, worker: bool = True) -> Child:
         child = Child(name=name, argv=argv, log=log, worker=worker)
@@ -83,8 +84,11 @@ class Supervisor:
         with open(child.log, "ab") as log:
             log.write(f"--- start {time.strftime('%H:%M:%S')} restarts={child.restarts}\n".encode())
             log.flush()
-        if child.worker and self._forks is not None:
-            child.proc = self._forks.spawn(argv, child.log)
+        if child.worker and self._forks is not None and self._forks.alive:
+            try:
+                child.proc = self._forks.spawn(argv, child.log)
+            except ForkServerGone:
+                child.proc = self._popen(argv, child.log)
         else:
             child.proc = self._popen(argv, child.log)
         child.started_at = time.monotonic()
@@ -108,6 +112,9 @@ class Supervisor:
         """Restart what died (after its backoff); returns what happened, for the log."""
         events: list[Event] = []
         now = time.monotonic()
+        if self._forks is not None and not self._forks.alive and not self._forks_lost:
+            self._forks_lost = True
+            events.append(Event("fork_server_exited", {"pid": self._forks.pid}))
         for child in self.children:
             if child.proc is None or self.stopping:
                 continue

@@ -3,6 +3,7 @@ restarts as the supervisor expects of new interpreters."""
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -10,7 +11,7 @@ import time
 
 import pytest
 
-from pabal.runtime.forkserver import ForkServer
+from pabal.runtime.forkserver import ORPHANED_EXIT, ForkServer, ForkServerGone
 from pabal.runtime.supervisor import Supervisor, python_module
 
 CHILD = "pabal.testing.child"
@@ -61,3 +62,34 @@ def test_the_supervisor_restarts_a_crashed_fork_faster_than_an_interpreter_start
     assert max(child.recoveries) < 1.0  # backoff and a fork, no interpreter start
     s.stop_all(timeout_s=5)
     assert s._forks is None
+
+
+def test_a_dead_server_reports_its_workers_gone_and_refuses_new_ones(tmp_path):
+    forks = ForkServer(preload=("pabal.testing.child",))
+    proc = forks.spawn(python_module(CHILD, "--sleep", "0.5", "--exit", "4"), tmp_path / "c.log")
+    os.kill(forks.pid, signal.SIGKILL)
+    deadline = time.monotonic() + 30
+    while forks.exit_code(proc.pid) is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert not forks.alive
+    assert proc.poll() == ORPHANED_EXIT  # its own code went with the server
+    with pytest.raises(ForkServerGone):
+        forks.spawn(python_module(CHILD), tmp_path / "d.log")
+    forks.close()
+
+
+def test_after_the_server_dies_the_supervisor_restarts_workers_as_interpreters(tmp_path):
+    s = Supervisor(max_restarts=3, backoff_s=0.05, fork_workers=True)
+    s.add("x:0", python_module(CHILD, "--sleep", "0.5"), tmp_path / "x.log")
+    s.start_all()
+    server = s._forks.pid
+    os.kill(server, signal.SIGKILL)
+    deadline = time.monotonic() + 60
+    kinds: list[str] = []
+    while "restarted" not in kinds and time.monotonic() < deadline:
+        kinds += [e.kind for e in s.poll()]
+        time.sleep(0.02)
+    assert kinds == ["fork_server_exited", "exited", "restarted"]
+    s.stop_all(timeout_s=10)
+    lives = [line for line in (tmp_path / "x.log").read_text().splitlines() if "ppid=" in line]
+    assert f"ppid={server}" in lives[0] and f"ppid={server}" not in lives[1]
