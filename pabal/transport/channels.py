@@ -45,11 +45,6 @@ class ChannelSpec:
     keep_last: int | None = None  # only the newest n matter: older ones are superseded
     droppable: bool = False  # may be dropped under congestion; otherwise publishers block
 
-    @property
-    def route(self) -> str:
-        """For people: "actor -> buffer"."""
-        return f"{', '.join(self.senders)} -> {', '.join(self.receivers)}"
-
 
 CHANNELS: dict[Channel, ChannelSpec] = {
     Channel.TRANSITIONS: ChannelSpec(
