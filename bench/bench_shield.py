@@ -30,6 +30,7 @@ import warnings
 import cvxpy as cp
 import numpy as np
 
+from pabal.experiments.methods import SHIELD_LOOKAHEAD
 from pabal.shield import SafetyShield, Status, World
 from pabal.shield import core as shield_core
 
@@ -182,6 +183,9 @@ def main() -> None:
     shield = SafetyShield(lam=0.5)
     rows = [("shield", *_time(shield, scenes, args.repeats))]
     metrics = shield.metrics()
+    ahead = SafetyShield(lam=0.5, lookahead=SHIELD_LOOKAHEAD)
+    label = f"shield, look-ahead {', '.join(map(str, SHIELD_LOOKAHEAD))} s"
+    rows.append((label, *_time(ahead, scenes, args.repeats)))
     prune = shield_core._reachable
     shield_core._reachable = _keep_all
     try:
@@ -212,7 +216,7 @@ def main() -> None:
             f"   {np.percentile(times, 50):.3f}, {np.percentile(times, 99):.3f}"
         )
     ours = rows[0][1][needed]
-    for name, times, mask in rows[2:]:
+    for name, times, mask in rows[3:]:
         for q in (50, 99):
             ratio = np.percentile(times[mask], q) / np.percentile(ours, q)
             print(f"{name} / shield at p{q}: {ratio:.1f}x")
