@@ -6,6 +6,9 @@ heartbeat counters under `<role>/<counter>` (e.g. `owner/partial_rounds`).
 
 from __future__ import annotations
 
+from collections import Counter
+from collections.abc import Iterable
+
 EPISODE_RETURN = "actor/episode_return"  # one row per finished training episode
 EPISODE_LENGTH = "actor/episode_length"
 EVAL_SCORE = "eval/score"  # the paper's statistic: mean return of the best k of n episodes
@@ -31,3 +34,15 @@ def learning_rate(group: str) -> str:
 
 
 SUCCESS_RATE = outcome_rate("success")
+# The merge env's episode outcomes, in the order tables and plots list them.
+NAMED_OUTCOMES = ("success", "collision", "accel_lane_end", "off_road", "timeout")
+
+
+def outcome_rates(outcomes: Iterable[str]) -> dict[str, float]:
+    """Fraction of each episode outcome; empty when the env reports none (Pendulum)."""
+    named = [o for o in outcomes if o]
+    if not named:
+        return {}
+    counts = Counter(named)
+    order = [*NAMED_OUTCOMES, *sorted(set(counts) - set(NAMED_OUTCOMES))]
+    return {o: counts[o] / len(named) for o in order}

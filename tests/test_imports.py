@@ -17,6 +17,13 @@ def test_light_imports(module):
     assert out.stdout.strip() == ""
 
 
+def test_the_monitor_does_not_import_torch():
+    """pabal-monitor starts in a fraction of a second, also on a loaded node."""
+    code = "import sys, pabal.cli.monitor, pabal.monitor.live; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
 def test_subpackages_map_to_their_folders():
     import pabal.env
     import pabal.shield

@@ -16,7 +16,6 @@ from typing import Any, NamedTuple
 from pabal import metrics
 from pabal.config import ROLES, ClusterConfig, TrainConfig, placement
 from pabal.messages import EpisodeMessage, EvalMessage, Heartbeat
-from pabal.roles.evaluator import outcome_rates
 from pabal.runtime.telemetry import HEARTBEAT_INTERVAL_S
 from pabal.transport.channels import KEEP_LAST
 
@@ -265,7 +264,7 @@ def version_lag(
 
 def outcome_metrics(outcomes: Iterable[str]) -> dict[str, float]:
     """`eval/<outcome>_rate` values for metrics.csv, in the names `pabal-monitor runs/` plots."""
-    return {metrics.outcome_rate(o): r for o, r in outcome_rates(outcomes).items()}
+    return {metrics.outcome_rate(o): r for o, r in metrics.outcome_rates(outcomes).items()}
 
 
 def transport_losses(counters: Mapping[str, float]) -> tuple[int, int]:
@@ -509,7 +508,7 @@ class Tracker:
             score=ev.score,
             return_mean=sum(ev.returns) / len(ev.returns) if ev.returns else None,
             returns=tuple(ev.returns),
-            outcomes=outcome_rates(ev.outcomes),
+            outcomes=metrics.outcome_rates(ev.outcomes),
             scores=tuple(e.score for _, e in self._evals),
             count=len(self._evals),
             age_s=None if at is None else now - at,
@@ -522,7 +521,7 @@ class Tracker:
         return EpisodesView(
             count=self._episode_count,
             return_mean=sum(returns) / len(returns),
-            outcomes=outcome_rates(e.outcome for e in self._episodes),
+            outcomes=metrics.outcome_rates(e.outcome for e in self._episodes),
         )
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from collections import Counter
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,27 +17,17 @@ from pabal.roles.policy_copy import PolicyCopy
 from pabal.rundir import RunDir
 from pabal.transport.base import Channel, Transport
 
+
 # Outcomes the merge env reports, in display order; others follow alphabetically.
-NAMED_OUTCOMES = ("success", "collision", "accel_lane_end", "off_road", "timeout")
-
-
-def outcome_rates(outcomes: Iterable[str]) -> dict[str, float]:
-    """Fraction of each episode outcome; empty when the env reports none (Pendulum)."""
-    named = [o for o in outcomes if o]
-    if not named:
-        return {}
-    counts = Counter(named)
-    order = [*NAMED_OUTCOMES, *sorted(set(counts) - set(NAMED_OUTCOMES))]
-    return {o: counts[o] / len(named) for o in order}
-
-
 def eval_metrics(result: EvalMessage) -> dict[str, float]:
     """metrics.csv values of one evaluation: score, mean return and `eval/<outcome>_rate`."""
     values = {
         metrics.EVAL_SCORE: result.score,
         metrics.EVAL_RETURN_MEAN: sum(result.returns) / max(len(result.returns), 1),
     }
-    values.update({metrics.outcome_rate(o): r for o, r in outcome_rates(result.outcomes).items()})
+    values.update(
+        {metrics.outcome_rate(o): r for o, r in metrics.outcome_rates(result.outcomes).items()}
+    )
     return values
 
 
@@ -58,7 +46,7 @@ def record_evaluation(run_dir: RunDir, env_steps: int, result: EvalMessage, best
 def validation_key(result: EvalMessage) -> tuple[float, float]:
     """What "better" means when a policy is chosen: the success rate on the validation scenes
     (envs without outcomes: 0), then the paper's score."""
-    return outcome_rates(result.outcomes).get("success", 0.0), result.score
+    return metrics.outcome_rates(result.outcomes).get("success", 0.0), result.score
 
 
 def best_k_mean(returns: list[float], k: int) -> float:

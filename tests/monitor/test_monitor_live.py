@@ -28,7 +28,9 @@ pytestmark = pytest.mark.zenoh
 MONITOR = [sys.executable, "-m", "pabal.cli.monitor"]
 
 
-def once(*args: str, timeout: float = 30) -> tuple[int, dict]:
+def once(*args: str, timeout: float = 90) -> tuple[int, dict]:
+    """One `pabal-monitor --once --json`. The timeout is generous: on a loaded 2-core machine
+    a Zenoh handshake alone has taken 3 s, and the call makes up to two."""
     proc = subprocess.run(
         [*MONITOR, *args, "--once", "--json"], capture_output=True, text=True, timeout=timeout
     )

@@ -11,6 +11,7 @@ from rich.console import Console
 
 from pabal.config import ClusterConfig
 from pabal.messages import EpisodeMessage, EvalMessage, Heartbeat
+from pabal.metrics import outcome_rates
 from pabal.monitor.state import (
     Limits,
     Link,
@@ -20,7 +21,6 @@ from pabal.monitor.state import (
     classify,
     no_cluster_message,
     outcome_metrics,
-    outcome_rates,
     transport_losses,
     version_lag,
 )
