@@ -90,6 +90,12 @@ def test_after_the_server_dies_the_supervisor_restarts_workers_as_interpreters(t
         kinds += [e.kind for e in s.poll()]
         time.sleep(0.02)
     assert kinds == ["fork_server_exited", "exited", "restarted"]
+
+    def lives() -> list[str]:
+        return [line for line in (tmp_path / "x.log").read_text().splitlines() if "ppid=" in line]
+
+    while len(lives()) < 2 and time.monotonic() < deadline:  # a new interpreter starts slowly
+        time.sleep(0.05)
     s.stop_all(timeout_s=10)
-    lives = [line for line in (tmp_path / "x.log").read_text().splitlines() if "ppid=" in line]
-    assert f"ppid={server}" in lives[0] and f"ppid={server}" not in lives[1]
+    first, second = lives()[:2]
+    assert f"ppid={server}" in first and f"ppid={server}" not in second
