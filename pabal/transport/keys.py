@@ -33,4 +33,3 @@ def heartbeat(run_id: str, role: str, index: int) -> str:
 
 def all_heartbeats(run_id: str) -> str:
     return f"{prefix(run_id)}/{Channel.HEARTBEAT.value}/**"
-
