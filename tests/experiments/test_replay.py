@@ -56,28 +56,30 @@ def test_each_method_replays_as_recorded(evaluated, method, capsys):
         assert gif.n_frames == trial["steps"]
 
 
-def test_a_changed_policy_is_refused(evaluated, tmp_path, capsys):
+def edited_copy(evaluated, tmp_path, edit) -> str:
+    """A copy of the evaluation whose settings.json `edit` changed."""
     copy = tmp_path / "eval"
     copy.mkdir()
     for name in ("trials.jsonl", "settings.json"):
         (copy / name).write_text((evaluated / "eval" / name).read_text())
     settings = json.loads((copy / "settings.json").read_text())
-    other = tiny_policy_file(tmp_path / "other.pt", seed=5)
-    settings["policies"]["safe"] = str(other)
+    edit(settings)
     (copy / "settings.json").write_text(json.dumps(settings))
-    assert main(["replay", str(copy), "--method", "sdsac-0.5", "--trial", "0"]) == 2
+    return str(copy)
+
+
+def test_a_changed_policy_is_refused(evaluated, tmp_path, capsys):
+    other = str(tiny_policy_file(tmp_path / "other.pt", seed=5))
+    copy = edited_copy(evaluated, tmp_path, lambda s: s["policies"].update(safe=other))
+    assert main(["replay", copy, "--method", "sdsac-0.5", "--trial", "0"]) == 2
     assert "changed since the evaluation" in capsys.readouterr().out
 
 
 def test_a_method_evaluated_with_another_definition_is_refused(evaluated, tmp_path, capsys):
-    copy = tmp_path / "eval"
-    copy.mkdir()
-    for name in ("trials.jsonl", "settings.json"):
-        (copy / name).write_text((evaluated / "eval" / name).read_text())
-    settings = json.loads((copy / "settings.json").read_text())
-    settings["definitions"]["sdsac-0.5"]["lookahead"] = []
-    (copy / "settings.json").write_text(json.dumps(settings))
-    assert main(["replay", str(copy), "--method", "sdsac-0.5", "--trial", "0"]) == 2
+    copy = edited_copy(
+        evaluated, tmp_path, lambda s: s["definitions"]["sdsac-0.5"].update(lookahead=[])
+    )
+    assert main(["replay", copy, "--method", "sdsac-0.5", "--trial", "0"]) == 2
     assert "cannot be replayed" in capsys.readouterr().out
 
 
