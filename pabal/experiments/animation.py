@@ -8,6 +8,7 @@ import functools
 import math
 import shutil
 import subprocess
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -132,5 +133,8 @@ def write_animations(
     written = [write_gif(images, steps, title, gif)]
     ffmpeg = find_ffmpeg()
     if ffmpeg is not None:
-        written.append(write_mp4(images, steps, title, gif.with_suffix(".mp4"), ffmpeg))
+        try:
+            written.append(write_mp4(images, steps, title, gif.with_suffix(".mp4"), ffmpeg))
+        except (RuntimeError, OSError) as exc:  # a broken ffmpeg costs the MP4, not the GIF
+            print(f"warning: no MP4: {' '.join(str(exc).split())}", file=sys.stderr)
     return tuple(written)

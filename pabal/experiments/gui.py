@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium as gym
 
 import pabal.env
-from pabal.experiments.demo import drive
+from pabal.experiments.demo import DT, drive
 from pabal.experiments.trials import Driver
 
 
@@ -31,7 +31,7 @@ class Watched:
     def describe(self) -> str:
         shot = f"; wrote {self.screenshot}" if self.screenshot else ""
         return (
-            f"{self.outcome} at {self.steps * 0.1:.1f} s ({self.steps} steps, "
+            f"{self.outcome} at {self.steps * DT:.1f} s ({self.steps} steps, "
             f"{self.interventions} interventions) in sumo-gui{shot}"
         )
 

@@ -96,7 +96,11 @@ class ForkServer:
             raise ForkServerGone("the fork server exited")
         request = {"id": self._next_id, "module": argv[2], "args": argv[3:], "log": str(log)}
         self._next_id += 1
-        os.write(self._requests, (json.dumps(request) + "\n").encode())
+        try:
+            os.write(self._requests, (json.dumps(request) + "\n").encode())
+        except BrokenPipeError:  # it died since the last read
+            self.alive = False
+            raise ForkServerGone("the fork server exited") from None
         while request["id"] not in self._started:
             self._read(timeout=START_TIMEOUT_S)
             if not self.alive:

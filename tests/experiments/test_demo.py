@@ -316,3 +316,14 @@ def test_env_as_trained_at_the_demos_density():
     other = {"env": "Pendulum-v1", "env_kwargs": {"g": 9.81}}
     assert _env_kwargs(other, "sparse") == {"density": "sparse", "render_mode": "rgb_array"}
     assert _env_kwargs({}, "sparse") == {"density": "sparse", "render_mode": "rgb_array"}
+
+
+def test_a_failing_ffmpeg_costs_the_mp4_not_the_gif(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(animation, "find_ffmpeg", lambda: str(tmp_path / "no-such-ffmpeg"))
+    image = np.full((40, 60, 3), 200, np.uint8)
+    steps = [
+        StepRecord(0.1 * i, 0, 0, 0, 10.0, (0.0, 0.0), (0.0, 0.0), "unchanged") for i in range(3)
+    ]
+    written = animation.write_animations([image] * 3, steps, "t", tmp_path / "a.gif")
+    assert written == (tmp_path / "a.gif",) and (tmp_path / "a.gif").stat().st_size > 0
+    assert "warning: no MP4" in capsys.readouterr().err

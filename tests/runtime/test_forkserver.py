@@ -83,8 +83,11 @@ def test_after_the_server_dies_the_supervisor_restarts_workers_as_interpreters(t
     s.add("x:0", python_module(CHILD, "--sleep", "0.5"), tmp_path / "x.log")
     s.start_all()
     server = s._forks.pid
-    os.kill(server, signal.SIGKILL)
     deadline = time.monotonic() + 60
+    log = tmp_path / "x.log"
+    while "ppid=" not in log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.02)  # the first life has told its parent before the parent is killed
+    os.kill(server, signal.SIGKILL)
     kinds: list[str] = []
     while "restarted" not in kinds and time.monotonic() < deadline:
         kinds += [e.kind for e in s.poll()]
@@ -92,10 +95,20 @@ def test_after_the_server_dies_the_supervisor_restarts_workers_as_interpreters(t
     assert kinds == ["fork_server_exited", "exited", "restarted"]
 
     def lives() -> list[str]:
-        return [line for line in (tmp_path / "x.log").read_text().splitlines() if "ppid=" in line]
+        return [line for line in log.read_text().splitlines() if "ppid=" in line]
 
     while len(lives()) < 2 and time.monotonic() < deadline:  # a new interpreter starts slowly
         time.sleep(0.05)
     s.stop_all(timeout_s=10)
     first, second = lives()[:2]
     assert f"ppid={server}" in first and f"ppid={server}" not in second
+
+
+def test_a_request_to_a_server_that_just_died_is_refused_cleanly(tmp_path):
+    forks = ForkServer(preload=("pabal.testing.child",))
+    os.kill(forks.pid, signal.SIGKILL)
+    os.waitpid(forks.pid, 0)  # gone before the supervisor has read its pipe's end
+    with pytest.raises(ForkServerGone):
+        forks.spawn(python_module(CHILD), tmp_path / "d.log")
+    assert not forks.alive
+    forks.close()
