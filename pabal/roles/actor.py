@@ -151,11 +151,12 @@ class ActorRole:
         self.env = self.make_env()  # type: ignore[misc]
         self._start_episode(int(self.rng.integers(2**31)))
 
-    def flush(self) -> None:
-        """Send what is buffered to the next buffer (round-robin)."""
-        if not self._chunk:
+    def flush(self, limit: int | None = None) -> None:
+        """Send what is buffered (at most the `limit` oldest) to the next buffer (round-robin)."""
+        sent, self._chunk = self._chunk[:limit], self._chunk[len(self._chunk[:limit]) :]
+        if not sent:
             return
-        obs, action, reward, next_obs, term, trunc = zip(*self._chunk, strict=True)
+        obs, action, reward, next_obs, term, trunc = zip(*sent, strict=True)
         chunk = TransitionChunk(
             actor=self.index,
             obs=np.asarray(obs, np.float32),
@@ -168,7 +169,6 @@ class ActorRole:
         self.transport.publish(Channel.TRANSITIONS, chunk, index=self.next_buffer)
         self.sent_to[self.next_buffer] += len(chunk.reward)
         self.next_buffer = (self.next_buffer + 1) % self.num_buffers
-        self._chunk = []
 
     def _end_episode(self, info: dict[str, Any]) -> None:
         self.episodes += 1

@@ -58,24 +58,38 @@ class ActorDriver:
             self._granted[flow.buffer] = (flow.credit * self._share, self.role.sent_to[flow.buffer])
         # Act only once a buffer is known to listen (Zenoh drops what nobody subscribes to),
         # and only while some buffer has credit left for this actor.
-        target = self._buffer_with_credit()
+        target = self._buffer_with_credit(self.role.pending)
         if target is None:
+            self._send_partial_chunk()
             self.paused += 1
             self.role.update()
             return False
         self.role.next_buffer = target
         return self.role.step()
 
-    def _buffer_with_credit(self) -> int | None:
-        """The buffer with the most of this actor's credit left, if any has some (what is
-        waiting for the next chunk counts as sent)."""
-        pending = self.role.pending
-        left = {
+    def _send_partial_chunk(self) -> None:
+        """A paused actor sends what waits for its next chunk, as far as credit is left: a share
+        can be smaller than a chunk, and actors that each kept one would wait for buffers that
+        wait for them."""
+        left = self._credit_left(0)
+        best = max(left, key=left.__getitem__, default=None)
+        if self.role.pending and best is not None and left[best] >= 1:
+            self.role.next_buffer = best
+            self.role.flush(int(left[best]))
+
+    def _credit_left(self, pending: int) -> dict[int, float]:
+        """Per buffer, this actor's share of its credit left after `pending` more transitions."""
+        return {
             b: share - (self.role.sent_to[b] - sent) - pending
             for b, (share, sent) in self._granted.items()
         }
+
+    def _buffer_with_credit(self, pending: int) -> int | None:
+        """The buffer with the most of this actor's credit left after `pending` more
+        transitions, if one more fits in it."""
+        left = self._credit_left(pending)
         best = max(left, key=left.__getitem__, default=None)
-        return best if best is not None and left[best] > 0 else None
+        return best if best is not None and left[best] >= 1 else None
 
     def counters(self) -> dict[str, float]:
         r = self.role

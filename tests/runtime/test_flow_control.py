@@ -43,8 +43,9 @@ def test_an_actor_waits_for_a_buffer_then_spends_its_credit_and_waits_again(tiny
     buffer.step()
     credit[0] = 5  # and back: said at once
     buffer.step()
-    assert actor.role.pending == 2  # the last 2 of the 10, not yet sent, count against it
-    assert steps_until_paused(actor) == 3
+    assert actor.role.pending == 0  # the last 2 of the 10 went as a short chunk when it paused
+    assert actor.role.sent_to == [10]
+    assert steps_until_paused(actor) == 5
 
 
 def test_actors_share_a_buffers_credit(tiny, monkeypatch):
@@ -69,6 +70,30 @@ def test_an_actor_sends_where_credit_is_left(tiny, monkeypatch):
     assert steps_until_paused(actor) == 8
     actor.role.flush()
     assert actor.role.sent_to == [0, 8]
+
+
+def test_actors_whose_shares_are_below_a_chunk_still_fill_the_buffers(tiny):
+    """Each actor's share of a buffer's credit may be smaller than a chunk: a paused actor
+    sends its partial chunk, or every actor would hold one and wait for buffers that wait for
+    them (seen as a 6/4/6 start-up that stopped just short of the minimum fill)."""
+    cfg = tiny(
+        topology={"actors": 6, "buffers": 4, "learners": 1},
+        actor={"chunk_size": 64},
+        buffer={"min_fill": 400, "ratio_tolerance": 1.0},
+    )
+    transport = InProcTransport()
+    bufs = [BufferDriver(cfg, i, transport) for i in range(4)]
+    acts = [ActorDriver(cfg, i, transport) for i in range(6)]
+    shares = [b.role.insert_credit() / 6 for b in bufs]
+    assert max(shares) < cfg.actor.chunk_size  # the case in point
+    for _ in range(500):  # a deadlock stays one: fill stops short of min_fill
+        for buf in bufs:
+            buf.step()
+        for actor in acts:
+            actor.step()
+        if sum(b.role.replay.inserted for b in bufs) >= cfg.buffer.min_fill:
+            break
+    assert sum(b.role.replay.inserted for b in bufs) >= cfg.buffer.min_fill
 
 
 def test_a_buffer_repeats_its_credit_for_actors_that_start_late(tiny, monkeypatch):
