@@ -3,9 +3,10 @@
 # (the defaults in pabal/config.py) and its budget of 1,000,000 updates, evaluated as the paper
 # does (best 3 of 5 deterministic episodes every 20,000 updates). Days of compute on one
 # machine of many cores; on several machines, add cluster.nodes (see deploy/).
-# Each update is one batch's gradients (owner.combine sync, the default; the learners take
-# rounds in turn; on a machine with a core per learner, owner.learners_per_round 6 splits
-# every batch over all six instead). In lockstep: 2 rounds in flight learned as well as single
+# Each update is one batch's gradients (owner.combine sync, the default; in lockstep one
+# learner computes each round, learner 0 in the owner's process, and the others are spares;
+# on a machine with a core per learner, owner.learners_per_round 6 splits every batch over
+# all six instead). In lockstep: 2 rounds in flight learned as well as single
 # mode on Pendulum but is not yet shown to on the merge env (README, "Learning parity"). The
 # paper's asynchronous updates are --set owner.combine=async (the same section has why sync is
 # the default).

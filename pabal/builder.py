@@ -168,9 +168,10 @@ def build_learner(
 ) -> LearnerRole:
     plan = round_plan(cfg, num_learners)
     batch_size = cfg.algo.batch_size
-    if plan is not None:  # this learner's share of its rounds' batches
-        group = plan.members(plan.group_of(index))
-        batch_size = batch_shares(batch_size, len(group))[group.index(index)]
+    group = None if plan is None else plan.group_of(index)
+    if plan is not None and group is not None:  # this learner's share of its rounds' batches
+        members = plan.members(group)
+        batch_size = batch_shares(batch_size, len(members))[members.index(index)]
     return LearnerRole(
         index,
         model,
@@ -185,12 +186,16 @@ def build_learner(
 
 
 def round_plan(cfg: TrainConfig, num_learners: int) -> RoundPlan | None:
-    """Under owner.combine sync, who computes which round (None under async)."""
+    """Under owner.combine sync, who computes which round (None under async): as many groups
+    as rounds in flight (more would add weight transfers, not concurrency), the learners
+    beyond them spares."""
     owner = cfg.owner
     if owner.combine != "sync":
         return None
     per_round = min(owner.learners_per_round or 1, num_learners)  # one learner in single mode
-    return RoundPlan(num_learners, owner.rounds_in_flight or 1, num_learners // per_round)
+    in_flight = owner.rounds_in_flight or 1
+    groups = max(1, min(num_learners // per_round, in_flight))
+    return RoundPlan(num_learners, in_flight, groups, per_round)
 
 
 def build_owner(

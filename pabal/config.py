@@ -146,9 +146,11 @@ class OwnerConfig(Strict):
     # share on the newest weights); k lets the next k - 1 rounds be computed while the owner
     # applies the current one, each share at most k - 1 versions stale (pabal/roles/rounds.py).
     rounds_in_flight: int | None = Field(default=None, ge=1)
-    # sync only (default 1): learners sharing each round's batch; the others take the next
-    # rounds in turn. topology.learners must be a multiple. 1 keeps at most rounds_in_flight
-    # learners computing at once (a small machine); more splits each batch (many cores).
+    # sync only (default 1): learners sharing each round's batch. rounds_in_flight groups of
+    # this many take the rounds in turn (more groups would add weight transfers, not
+    # concurrency); learners beyond them are spares. topology.learners must be a multiple.
+    # 1 keeps at most rounds_in_flight learners computing at once (a small machine); more
+    # splits each batch (many cores).
     learners_per_round: int | None = Field(default=None, ge=1)
     # async only: broadcast weights every k applied updates (sync sends every version).
     publish_interval: int = Field(default=1, ge=1)

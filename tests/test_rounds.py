@@ -32,6 +32,33 @@ def test_one_learner_per_round_takes_rounds_in_turn():
     assert plan.newest_round(3, held=0) is None and plan.enabled_by(2) == 3
 
 
+def test_learners_beyond_the_groups_are_spares_that_compute_nothing():
+    plan = RoundPlan(learners=6, rounds_in_flight=2, groups=2, per_round=1)
+    assert plan.active == 2 and list(plan.members(4)) == [0] and list(plan.members(5)) == [1]
+    for spare in range(2, 6):
+        assert plan.group_of(spare) is None
+        assert plan.next_round(spare, after=0, held=9) is None
+        assert plan.newest_round(spare, held=9) is None
+        assert not plan.may_compute(spare, 3, 3)
+    with pytest.raises(ValueError, match="groups of"):
+        RoundPlan(learners=6, groups=4, per_round=2)
+
+
+def test_the_default_plan_has_as_many_groups_as_rounds_in_flight():
+    from pabal.builder import round_plan
+    from pabal.config import TrainConfig
+
+    def plan(**owner):
+        return round_plan(TrainConfig.model_validate({"owner": owner}), 6)
+
+    assert (plan().groups, plan().active) == (2, 2)  # sync, 2 rounds in flight
+    lockstep = plan(rounds_in_flight=1)
+    assert (lockstep.groups, lockstep.active, list(lockstep.members(3))) == (1, 1, [0])
+    split = plan(rounds_in_flight=1, learners_per_round=6)
+    assert list(split.members(0)) == [0, 1, 2, 3, 4, 5]
+    assert plan(rounds_in_flight=4, learners_per_round=3).groups == 2  # 6 learners, 2 groups
+
+
 def test_groups_must_split_the_learners_evenly():
     with pytest.raises(ValueError, match="equal groups"):
         RoundPlan(learners=6, groups=4)
@@ -46,8 +73,9 @@ def test_groups_must_split_the_learners_evenly():
 def test_learners_stepped_in_any_order_make_progress_within_the_staleness_bound(
     learners, rounds_in_flight, data, order
 ):
-    groups = data.draw(st.sampled_from([g for g in range(1, learners + 1) if learners % g == 0]))
-    plan = RoundPlan(learners, rounds_in_flight, groups)
+    groups = data.draw(st.integers(1, learners))
+    per_round = data.draw(st.integers(1, learners // groups))
+    plan = RoundPlan(learners, rounds_in_flight, groups, per_round)
     version, pending = 0, {}  # the owner: next round to apply, shares by round
     after = [0] * learners
 

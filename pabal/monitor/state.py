@@ -539,6 +539,8 @@ def notes(
 ) -> tuple[str, ...]:
     """Short warnings: where samples pile up, where learners starve, where gradients go stale."""
     out = []
+    if c.get("spare", 0.0) > 0:
+        return ("spare",)  # a sync learner beyond the round plan's groups: idle by design
     if role in VERSIONED and c.get("weight_version", 0.0) < 0:
         out.append("no weights yet")
     if rates.get("paused", 0.0) > 0:

@@ -63,7 +63,9 @@ class LearnerRole:
         self.rejected = 0
         self._next_buffer = index % num_buffers
         group = plan.group_of(index) if plan else 0
-        self._weights = None if shares_model else transport.subscribe(Channel.WEIGHTS, group)
+        self.spare = group is None  # sync: a learner beyond the plan's groups computes nothing
+        subscribed = not (shares_model or self.spare)
+        self._weights = transport.subscribe(Channel.WEIGHTS, group) if subscribed else None
 
     def update(self) -> None:
         if self._weights is None:
@@ -82,7 +84,7 @@ class LearnerRole:
     def step(self) -> bool:
         """One batch -> one gradient message; False when no buffer had a batch to give."""
         self.update()
-        if self.model.version < 0:  # never compute on weights of unknown version
+        if self.spare or self.model.version < 0:  # never on weights of unknown version
             return False
         round_ = self._sync_round() if self.plan else self._async_round()
         if round_ is None:

@@ -1,12 +1,16 @@
 """Sync rounds: which learners compute update v, and on which weights.
 
-Update v is round v. The learners form `groups` groups (learner i in group i % groups); round v
-belongs to group v % groups, whose members each compute one share of its batch. A share of
-round v may be computed on weights of version v - ahead to v (ahead = rounds_in_flight - 1), so
-with ahead >= 1 the next rounds are computed while the owner applies the current one. One
-round in flight is lockstep: every update is single mode's update exactly. At most
-`rounds_in_flight` groups compute at once, so on a small machine several learners do not
-crowd its cores.
+Update v is round v. The first groups x per_round learners form `groups` groups (learner i in
+group i % groups); round v belongs to group v % groups, whose members each compute one share of
+its batch. A share of round v may be computed on weights of version v - ahead to v (ahead =
+rounds_in_flight - 1), so with ahead >= 1 the next rounds are computed while the owner applies
+the current one. One round in flight is lockstep: every update is single mode's update exactly.
+
+At most `rounds_in_flight` groups compute at once, so more groups than that add no
+concurrency, only weight transfers: `pabal.builder.round_plan` forms rounds_in_flight groups
+and leaves the other learners as spares, which compute nothing. Learner 0 is then in every
+other round (every round in lockstep), and it computes on the owner's own model when it runs
+in the owner's process.
 """
 
 from __future__ import annotations
@@ -19,25 +23,40 @@ class RoundPlan:
     learners: int
     rounds_in_flight: int = 1
     groups: int = 1
+    per_round: int | None = None  # learners per group; None: all learners in the groups
 
     def __post_init__(self) -> None:
-        if not 1 <= self.groups <= self.learners or self.learners % self.groups:
-            raise ValueError(f"{self.learners} learners do not form {self.groups} equal groups")
+        if self.per_round is None:
+            if not 1 <= self.groups <= self.learners or self.learners % self.groups:
+                raise ValueError(f"{self.learners} learners do not form {self.groups} equal groups")
+        elif not (self.groups >= 1 and self.per_round >= 1 and self.active <= self.learners):
+            raise ValueError(
+                f"{self.learners} learners do not form {self.groups} groups of {self.per_round}"
+            )
 
     @property
     def ahead(self) -> int:
         return self.rounds_in_flight - 1
 
-    def group_of(self, learner: int) -> int:
-        return learner % self.groups
+    @property
+    def active(self) -> int:
+        """Learners that compute; the rest are spares."""
+        if self.per_round is None:
+            return self.learners
+        return self.groups * self.per_round
+
+    def group_of(self, learner: int) -> int | None:
+        """The learner's group, None for a spare."""
+        return learner % self.groups if learner < self.active else None
 
     def members(self, round_: int) -> range:
         """The learners that share round `round_`'s batch."""
-        return range(round_ % self.groups, self.learners, self.groups)
+        return range(round_ % self.groups, self.active, self.groups)
 
     def may_compute(self, learner: int, round_: int, version: int) -> bool:
         """Whether `learner` may send a share of `round_` computed on weights of `version`."""
-        return learner % self.groups == round_ % self.groups and 0 <= round_ - version <= self.ahead
+        group = self.group_of(learner)
+        return group == round_ % self.groups and 0 <= round_ - version <= self.ahead
 
     def enabled_by(self, version: int) -> int:
         """The group that weights of `version` newly let compute a round (v + ahead): the
@@ -47,13 +66,19 @@ class RoundPlan:
     def next_round(self, learner: int, after: int, held: int) -> int | None:
         """The learner's first round from max(after, held) on, if weights of version `held`
         may compute it; None means wait for newer weights."""
+        group = self.group_of(learner)
+        if group is None:
+            return None
         start = max(after, held)
-        round_ = start + (self.group_of(learner) - start) % self.groups
+        round_ = start + (group - start) % self.groups
         return round_ if round_ <= held + self.ahead else None
 
     def newest_round(self, learner: int, held: int) -> int | None:
         """The learner's last round that weights of version `held` may compute, if any is
         not yet applied (with more groups than rounds in flight there may be none)."""
+        group = self.group_of(learner)
+        if group is None:
+            return None
         top = held + self.ahead
-        round_ = top - (top - self.group_of(learner)) % self.groups
+        round_ = top - (top - group) % self.groups
         return round_ if round_ >= held else None

@@ -193,6 +193,7 @@ class LearnerDriver:
         return {
             "updates": r.steps,
             "weight_version": r.model.version,
+            "spare": float(r.spare),
             "waiting": r.waiting,
             "starved": r.starved,
             "rejected": r.rejected,

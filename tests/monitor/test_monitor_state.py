@@ -155,6 +155,15 @@ def test_lag_is_extrapolated_to_the_followers_heartbeat():
     assert view(snap, "owner:0").lag is None
 
 
+def test_a_spare_learner_is_shown_as_spare_not_as_waiting_for_weights():
+    t = tracker()
+    t.observe(
+        beat("learner", index=3, uptime=5.0, updates=0.0, weight_version=-1.0, spare=1.0), at=0.0
+    )
+    notes = view(t.snapshot(0.1), "learner:3").notes
+    assert notes == ("spare",)
+
+
 def test_version_lag_never_negative_and_none_without_weights():
     assert version_lag(100, 0.0, None, 120, 0.0) == 0
     assert version_lag(100, 0.0, None, 90, 0.0) == 10
