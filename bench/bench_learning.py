@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 from pabal import metrics
-from pabal.monitor.summary import eval_points, read_rows, summarize
+from pabal.monitor.summary import eval_series, read_rows, summarize
 
 # The launcher of this interpreter's environment (a venv need not be activated).
 LAUNCH = str(Path(sys.executable).with_name("pabal-launch"))
@@ -97,9 +97,8 @@ Curve = dict[int, float]
 
 def success_curve(run_dir: Path, interval: int) -> Curve:
     """Validation success (%) per evaluation point; empty for envs without outcomes."""
-    name = metrics.outcome_rate("success")
-    rows = [r for r in read_rows(run_dir) if r.name == name]
-    return {r.updates // interval * interval: 100 * r.value for r in rows}
+    rates = eval_series(read_rows(run_dir), metrics.SUCCESS_RATE, interval)
+    return {u: 100 * rate for u, rate in rates.items()}
 
 
 def table(title: str, curves: dict[str, list[Curve]]) -> None:
@@ -114,13 +113,8 @@ def table(title: str, curves: dict[str, list[Curve]]) -> None:
 
 
 def report(runs: dict[str, list[Path]], interval: int) -> None:
-    # A cluster's evaluator starts on the first version past each interval: 1,000 and 1,002
-    # are the same evaluation point.
     curves = {
-        m: [
-            {p.updates // interval * interval: p.score for p in eval_points(read_rows(r))}
-            for r in rs
-        ]
+        m: [eval_series(read_rows(r), metrics.EVAL_SCORE, interval) for r in rs]
         for m, rs in runs.items()
     }
     table("updates: score", curves)

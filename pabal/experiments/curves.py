@@ -3,8 +3,10 @@
 Each run contributes its evaluations against updates: `eval/score` (the paper's mean of the best
 3 of 5 deterministic episodes) and, where the env reports outcomes, `eval/success_rate` on the
 validation scenes, in a panel of its own; runs are grouped by whether they trained with r_safe.
-At each evaluation point the curve is the mean over the group's seeds and the band the 95%
-Student-t interval of that mean. The budget actually run is written on the figure.
+Evaluations are points on each run's evaluation interval (`eval_series`), so runs whose
+evaluator scored 35,001 and 35,002 meet at 35,000. At each point the curve is the mean over the
+group's seeds and the band the 95% Student-t interval of that mean, for rates cut to [0, 1].
+The budget actually run is written on the figure.
 """
 
 from __future__ import annotations
@@ -20,12 +22,13 @@ from pathlib import Path
 from scipy import stats as scipy_stats
 
 from pabal import metrics
-from pabal.monitor.summary import SummaryError, read_config, read_rows, summarize
+from pabal.monitor.summary import SummaryError, eval_series, read_config, read_rows, summarize
 
 METRICS = {  # metrics.csv name -> axis label; a metric no run wrote gets no panel
     metrics.EVAL_SCORE: "mean return of the best 3 of 5 episodes",
     metrics.SUCCESS_RATE: "success rate on the validation scenes",
 }
+BOUNDS = {metrics.SUCCESS_RATE: (0.0, 1.0)}  # metrics whose band cannot leave a range
 
 
 class CurvesError(Exception):
@@ -54,26 +57,33 @@ def group_label(run_dir: Path) -> str:
     return "DSAC with safety evaluation" if safe else "DSAC without safety evaluation"
 
 
-def band(values: list[float]) -> tuple[float, float, float]:
-    """Mean and 95% t-interval; a single value has no width."""
+def band(
+    values: list[float], bounds: tuple[float, float] = (-math.inf, math.inf)
+) -> tuple[float, float, float]:
+    """Mean and 95% t-interval, within `bounds`; a single value has no width."""
     mean = statistics.fmean(values)
     if len(values) < 2:
         return mean, mean, mean
     half = scipy_stats.t.ppf(0.975, len(values) - 1) * statistics.stdev(values)
     half /= math.sqrt(len(values))
-    return mean, mean - half, mean + half
+    return mean, max(mean - half, bounds[0]), min(mean + half, bounds[1])
+
+
+def run_series(run: Path, metric: str) -> dict[int, float]:
+    cfg = read_config(run)
+    assert cfg is not None  # group_label has read it
+    try:
+        return eval_series(read_rows(run), metric, cfg.eval.interval_updates)
+    except SummaryError as exc:
+        raise CurvesError(str(exc)) from None
 
 
 def build_curve(label: str, run_dirs: list[Path], metric: str = metrics.EVAL_SCORE) -> Curve:
-    per_run: list[dict[int, float]] = []
-    for run in run_dirs:
-        try:
-            per_run.append({r.updates: r.value for r in read_rows(run) if r.name == metric})
-        except SummaryError as exc:
-            raise CurvesError(str(exc)) from None
+    per_run = [run_series(run, metric) for run in run_dirs]
     points = sorted({u for scores in per_run for u in scores})
     values = [[scores[u] for scores in per_run if u in scores] for u in points]
-    bands = [band(v) for v in values]
+    bounds = BOUNDS.get(metric, (-math.inf, math.inf))
+    bands = [band(v, bounds) for v in values]
     summaries = [summarize(r) for r in run_dirs]
     walls = [s.wall_time_s for s in summaries if s.wall_time_s]
     return Curve(

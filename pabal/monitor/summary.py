@@ -153,6 +153,12 @@ def eval_points(rows: Sequence[Row]) -> list[EvalPoint]:
     ]
 
 
+def eval_series(rows: Sequence[Row], metric: str, interval: int) -> dict[int, float]:
+    """`metric` per evaluation point: a cluster's evaluator scores the first version past each
+    multiple of `interval` (1,000 and 1,002 are one point), so updates are floored to it."""
+    return {r.updates // interval * interval: r.value for r in rows if r.name == metric}
+
+
 def eval_history(run_dir: Path) -> list[EvalMessage]:
     """Earlier evaluations of a run, for the live view's trend before new ones arrive."""
     try:

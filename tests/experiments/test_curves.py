@@ -11,7 +11,7 @@ from scipy import stats
 
 from pabal.cli.pabal import main
 from pabal.config import dump_config, validate_config
-from pabal.experiments.curves import build_curves
+from pabal.experiments.curves import band, build_curves
 
 SCORES = {  # (variant, seed) -> eval/score at updates 100, 200
     (True, 0): [10.0, 30.0],
@@ -30,6 +30,7 @@ def make_run(root: Path, safe: bool, seed: int) -> Path:
             "run": {"name": run.name, "seed": seed},
             "env": {"id": "pabal/OnRampMerge-v0", "kwargs": {"safety_reward": safe}},
             "budget": {"updates": 200},
+            "eval": {"interval_updates": 100},
         }
     )
     (run / "config.yaml").write_text(dump_config(cfg))
@@ -37,11 +38,10 @@ def make_run(root: Path, safe: bool, seed: int) -> Path:
         out = csv.writer(f)
         out.writerow(["time", "env_steps", "updates", "name", "value"])
         for i, score in enumerate(SCORES[safe, seed]):
-            out.writerow([10.0 * (i + 1), 150 * (i + 1), 100 * (i + 1), "eval/score", score])
+            updates = 100 * (i + 1) + seed  # as a cluster's evaluator: past the interval point
+            out.writerow([10.0 * (i + 1), 150 * (i + 1), updates, "eval/score", score])
             success = (score + 20.0) / 100.0  # 0.3, 0.5, ... for the success panel
-            out.writerow(
-                [10.0 * (i + 1), 150 * (i + 1), 100 * (i + 1), "eval/success_rate", success]
-            )
+            out.writerow([10.0 * (i + 1), 150 * (i + 1), updates, "eval/success_rate", success])
     (run / "events.jsonl").write_text(
         '{"time": 0, "event": "node_started", "node": "local", "processes": 5}\n'
         '{"time": 30, "event": "node_stopped", "node": "local"}\n'
@@ -65,6 +65,12 @@ def test_mean_and_t_band_per_variant(runs):
     assert nosafe.seeds_at == [2, 1] and nosafe.mean == [-10.0, 0.0]
     assert nosafe.low[1] == nosafe.high[1] == 0.0  # one seed: no band
     assert safe.budget_updates == 200 and safe.wall_time_s == 30.0
+
+
+def test_a_rates_band_stays_within_zero_and_one():
+    mean, low, high = band([0.0, 0.9, 1.0], (0.0, 1.0))
+    assert low == 0.0 and high == 1.0 and mean == pytest.approx(1.9 / 3)
+    assert band([0.0, 0.9, 1.0])[1] < 0.0  # the plain t-interval leaves it
 
 
 def test_success_rate_gets_its_own_curves(runs):
