@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -48,8 +48,8 @@ from pabal.env.reward import (
     Reading,
     RewardTerms,
     RewardWeights,
-    default_weights,
     nearest_clearance,
+    resolve_weights,
     step_reward,
 )
 from pabal.env.sim import BACKENDS, SumoError, SumoSession
@@ -105,7 +105,8 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         time_limit: episode length in simulated seconds before the timeout (the paper: 30 s).
         success_heading: largest |heading| (rad) relative to the mainline for a successful merge.
         reward_weights: Table 1 weights, terminal rewards and the d_v cap (default: the
-            reading's, `reward.TASK_WEIGHTS` or `RewardWeights()`).
+            reading's, `reward.TASK_WEIGHTS` or `RewardWeights()`); a mapping replaces some
+            of the reading's (`{"k_c1": -150.0}`).
         geometry: road parameters; a change rebuilds (and caches) the SUMO network.
         fleet: vehicle types and their shares; defaults to `pabal.env.traffic.FLEET`.
         start_speed: range of the uniform start speed of inserted vehicles (m/s).
@@ -128,7 +129,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         reading: Reading = "task",
         time_limit: float = 30.0,
         success_heading: float = 0.1,
-        reward_weights: RewardWeights | None = None,
+        reward_weights: RewardWeights | Mapping[str, float] | None = None,
         geometry: RoadGeometry | None = None,
         fleet: Sequence[VehicleType] | None = None,
         start_speed: StartSpeed | None = None,
@@ -150,7 +151,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         self.rates = resolve_rates(density, lane_rates, self.geometry.main_lanes)
         self.safety_reward = safety_reward
         self.reading = reading
-        self.weights = reward_weights or default_weights(reading)
+        self.weights = resolve_weights(reading, reward_weights)
         self.success_hold = SUCCESS_HOLD if reading == "task" else 1
         self.fleet = tuple(fleet or FLEET)
         self.start_speed = start_speed or StartSpeed()

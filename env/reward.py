@@ -37,8 +37,8 @@ sqrt((l/4)^2 + (w/2)^2), centred at +-l/4 on its axis).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields, replace
 from enum import Enum
 from typing import Literal, NamedTuple
 
@@ -91,6 +91,20 @@ TASK_WEIGHTS = RewardWeights(failure=-1000.0, collision=-5000.0)
 
 def default_weights(reading: Reading) -> RewardWeights:
     return TASK_WEIGHTS if reading == "task" else RewardWeights()
+
+
+def resolve_weights(
+    reading: Reading, weights: RewardWeights | Mapping[str, float] | None
+) -> RewardWeights:
+    """The reading's weights, or given ones, or the reading's with some fields replaced (a
+    mapping, as a config file gives them: `reward_weights: {k_c1: -150}`)."""
+    if weights is None or isinstance(weights, RewardWeights):
+        return weights or default_weights(reading)
+    known = {f.name for f in fields(RewardWeights)}
+    unknown = sorted(set(weights) - known)
+    if unknown:
+        raise ValueError(f"reward_weights: unknown {unknown}; known: {sorted(known)}")
+    return replace(default_weights(reading), **{k: float(v) for k, v in weights.items()})
 
 
 class RewardTerms(NamedTuple):

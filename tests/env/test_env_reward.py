@@ -1,6 +1,7 @@
 """The reward's two readings on constructed numbers (no SUMO)."""
 
 import math
+from dataclasses import replace
 
 import pytest
 
@@ -10,6 +11,7 @@ from pabal.env.reward import (
     RewardWeights,
     circle_radius,
     nearest_clearance,
+    resolve_weights,
     step_reward,
 )
 
@@ -124,3 +126,13 @@ def test_circle_radius_and_clearance():
     assert d_safe == pytest.approx(2 * math.sqrt(2.0))
     d_v, d_safe = nearest_clearance([], 4.0, 2.0)
     assert d_v == math.inf and d_safe == pytest.approx(2 * math.sqrt(2.0))
+
+
+def test_a_mapping_replaces_some_of_the_readings_weights():
+    task = resolve_weights("task", {"k_c1": -150})
+    assert task == replace(TASK_WEIGHTS, k_c1=-150.0)
+    assert resolve_weights("paper", None) == RewardWeights()
+    given = RewardWeights(k_s=-1.0)
+    assert resolve_weights("task", given) is given
+    with pytest.raises(ValueError, match=r"unknown \['kc1'\]"):
+        resolve_weights("task", {"kc1": -150})
