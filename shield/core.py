@@ -28,6 +28,10 @@ PRUNE_TOL = 1e-4
 STEP_TOL = 1e-2
 # Initial half-width of the SQP's box trust region, in box fractions (the box is [-1, 1]^2).
 TRUST_RADIUS = 1.0
+# The SQP from a* hands over to the grid scan once one of its QPs needs more slack than this
+# (m): no action within its trust region meets the linearised constraints, which is how a local
+# solve into a violating local minimum starts (bench/bench_shield.py: the tail's second SQPs).
+GIVE_UP_SLACK = 1e-3
 # Start points for the global scan, in box fractions: a few accelerations times a fine set of
 # wheel angles, since the wheel angle is what moves the ego sideways within one step.
 _GRID_AX = np.array([-1.0, 0.0, 1.0])
@@ -239,7 +243,8 @@ class SafetyShield:
         solve from a* can end in a violating local minimum while a safe action exists.
         """
         best = _Best()
-        iterations = self._sqp(model, target, np.clip(target.u_star, -1.0, 1.0), best, at_star)
+        start = np.clip(target.u_star, -1.0, 1.0)
+        iterations = self._sqp(model, target, start, best, at_star, give_up=GIVE_UP_SLACK)
         if best.feasible:
             return best, iterations
         violation = model.max_violation_batch(self._grid_actions)
@@ -260,13 +265,15 @@ class SafetyShield:
         u: np.ndarray,
         best: _Best,
         at_start: tuple[np.ndarray, np.ndarray] | None = None,
+        give_up: float = np.inf,
     ) -> int:
         """Trust-region SQP from u on the exact-penalty merit |u - u*|_W^2 + rho max(0, max g).
 
         Each QP linearises Eq. (16) at the iterate inside a box trust region; a step is taken
         if the true merit falls by at least a tenth of what the QP predicted, else the region
         shrinks. Every trial point is checked against all true nonlinear constraints before
-        `best` may take it. `at_start` is g and its Jacobian at u if already known.
+        `best` may take it. `at_start` is g and its Jacobian at u if already known; the solve
+        stops when a QP needs more slack than `give_up`.
         """
         g, jac = at_start if at_start is not None else model.linearise(self._to_action(u))
         merit = self._offer(best, target, u, g)
@@ -281,6 +288,8 @@ class SafetyShield:
             if solved is None:
                 return iteration
             trial, slack = np.minimum(np.maximum(solved[0], low), high), solved[1]
+            if slack > give_up:
+                return iteration
             predicted = merit - (target.dist(trial) + SLACK_PENALTY * slack)
             if predicted <= 1e-12 * max(merit, 1.0):
                 return iteration

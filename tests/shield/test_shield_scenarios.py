@@ -7,6 +7,7 @@ import pytest
 from shield_reference import barrier
 
 from pabal.shield import ACTION_HIGH, ACTION_LOW, SafetyShield, Status, World, barrier_values
+from pabal.shield import core as shield_core
 
 
 def straight_road(half_width: float, y: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -48,6 +49,27 @@ def test_too_close_to_brake_in_time_is_infeasible_and_brakes_fully():
     braking_straight = barrier(world, np.array([ACTION_LOW[0], 0.0]), 0.5).max()
     assert result.max_violation <= braking_straight < barrier(world, action, 0.5).max()
     assert shield.metrics()["shield/infeasible"] == 1
+
+
+def test_the_solve_from_a_star_hands_over_once_its_qp_needs_slack(monkeypatch):
+    """No action within the box meets the linearised constraints at a*: the SQP from a* stops
+    after that one QP and the grid's start finds the same least violating action."""
+    world = single_lane_with_stopped_car(gap=2.0, speed=20.0)
+    action = np.array([1.0, 0.0])
+    iterations: list[int] = []
+    sqp = SafetyShield._sqp
+
+    def counted(self, *args, **kwargs):
+        iterations.append(sqp(self, *args, **kwargs))
+        return iterations[-1]
+
+    monkeypatch.setattr(SafetyShield, "_sqp", counted)
+    result = SafetyShield(0.5).correct(world, action)
+    monkeypatch.setattr(shield_core, "GIVE_UP_SLACK", np.inf)
+    persisting = SafetyShield(0.5).correct(world, action)
+    assert iterations[0] == 1 and iterations[2] > 1  # with and without handing over
+    assert result.status is persisting.status is Status.INFEASIBLE
+    np.testing.assert_allclose(result.action, persisting.action, atol=1e-6)
 
 
 def test_drifting_toward_the_road_edge_steers_back():
