@@ -34,6 +34,7 @@ from pabal.experiments.methods import BY_NAME, METHODS, Method
 from pabal.experiments.stats import MethodSummary, summarize_method
 from pabal.experiments.table import markdown_table
 from pabal.experiments.trials import TrialResult
+from pabal.monitor.view import duration
 
 TRIALS_FILE, SETTINGS_FILE = "trials.jsonl", "settings.json"
 RESULTS_FILE, TABLE_FILE = "results.json", "table.md"
@@ -383,7 +384,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 class EvalProgress:
-    """A rich bar on a terminal; a plain line every 30 s otherwise."""
+    """A rich bar on a terminal; a plain line every 30 s otherwise; both with this invocation's
+    trials per second and the time the rest will take at that rate."""
 
     def __init__(self, total: int, done: int) -> None:
         self.total, self.done = total, done
@@ -392,13 +394,15 @@ class EvalProgress:
             TextColumn("[bold]trials"),
             BarColumn(),
             MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]}"),
             TimeElapsedColumn(),
             TimeRemainingColumn(),
             console=self.console,
             disable=not self.console.is_terminal,
         )
-        self._task = self._bar.add_task("trials", total=total, completed=done)
-        self._last = time.monotonic()
+        self._task = self._bar.add_task("trials", total=total, completed=done, rate="")
+        self._start, self._start_done = time.monotonic(), done
+        self._last = self._start
 
     def __enter__(self) -> EvalProgress:
         self._bar.__enter__()
@@ -407,9 +411,19 @@ class EvalProgress:
     def __exit__(self, *exc: object) -> None:
         self._bar.__exit__(None, None, None)
 
+    def rate(self) -> float:
+        """Trials per second since this invocation started."""
+        elapsed = time.monotonic() - self._start
+        return (self.done - self._start_done) / elapsed if elapsed > 0 else 0.0
+
+    def status(self) -> str:
+        rate = self.rate()
+        left = (self.total - self.done) / rate if rate > 0 else None
+        return f"{rate:.1f}/s, {duration(left)} left"
+
     def advance(self) -> None:
         self.done += 1
-        self._bar.update(self._task, completed=self.done)
+        self._bar.update(self._task, completed=self.done, rate=f"{self.rate():.1f}/s")
         if not self.console.is_terminal and time.monotonic() - self._last >= 30.0:
             self._last = time.monotonic()
-            print(f"trials {self.done}/{self.total}", file=sys.stderr, flush=True)
+            print(f"trials {self.done}/{self.total}, {self.status()}", file=sys.stderr, flush=True)

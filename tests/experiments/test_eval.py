@@ -182,3 +182,13 @@ def test_a_damaged_output_directory_is_one_line_and_exit_2(
     assert main([*argv, "--policy-safe", str(policies["safe"])]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
+
+
+def test_the_plain_progress_line_gives_the_rate_and_the_time_left(monkeypatch, capsys):
+    clock = [100.0]
+    monkeypatch.setattr(evaluate.time, "monotonic", lambda: clock[0])
+    progress = evaluate.EvalProgress(total=1000, done=100)  # 100 from an earlier invocation
+    for _ in range(30):
+        clock[0] += 1.5  # the line is due after 30 s: 20 trials, 1.5 s each, 880 left
+        progress.advance()
+    assert capsys.readouterr().err.strip() == "trials 120/1000, 0.7/s, 22m00s left"
