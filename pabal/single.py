@@ -22,7 +22,7 @@ from pabal.progress import TrainingProgress
 from pabal.roles.evaluator import record_evaluation
 from pabal.rundir import RunDir
 from pabal.runtime.signals import StopRequest
-from pabal.transport.base import Channel
+from pabal.transport.base import Channel, Subscription
 from pabal.transport.inproc import InProcTransport
 
 # At most this many updates per env step, so the learner can catch up after a refusal.
@@ -61,7 +61,7 @@ class SingleProcessTrainer:
         self.buffer = builder.build_buffer(cfg, 0, env, self.transport, num_buffers=1)
         self.actor = builder.build_actor(cfg, 0, env, self.transport, num_buffers=1)
         self.evaluator = builder.build_evaluator(cfg, self.eval_env, self.transport)
-        self._episodes = self.transport.subscribe(Channel.EPISODES)
+        self._episodes: Subscription[EpisodeMessage] = self.transport.subscribe(Channel.EPISODES)
         self.recent_returns: deque[float] = deque(maxlen=20)
         self.evaluations: list[EvalMessage] = []
         if resume:
@@ -136,8 +136,7 @@ class SingleProcessTrainer:
 
     # ------------------------------------------------------------- metrics
     def _collect_episodes(self) -> None:
-        episodes: list[EpisodeMessage] = self._episodes.drain()
-        for ep in episodes:
+        for ep in self._episodes.drain():
             self.recent_returns.append(ep.episode_return)
             self.run_dir.write_metrics(
                 ep.env_steps,

@@ -6,7 +6,7 @@ import numpy as np
 
 from pabal.messages import Batch, BatchReply, BatchRequest, TransitionChunk
 from pabal.replay import ReplayBuffer
-from pabal.transport.base import Channel, Transport
+from pabal.transport.base import Channel, Subscription, Transport
 
 UNLIMITED = 2**31 - 1  # the insert credit without a ratio
 
@@ -62,12 +62,12 @@ class BufferRole:
         self.sampled = 0
         self.refused = 0
         self.rejected = 0
-        self._inbox = transport.subscribe(Channel.TRANSITIONS, index)
+        self._inbox: Subscription[TransitionChunk] = transport.subscribe(Channel.TRANSITIONS, index)
         transport.serve(Channel.BATCH, index, self._answer)
 
     def step(self) -> bool:
         """Insert whatever actors have sent."""
-        chunks: list[TransitionChunk] = self._inbox.drain()
+        chunks = self._inbox.drain()
         for chunk in chunks:
             if self._fits(chunk):
                 self.replay.add(chunk)

@@ -13,7 +13,7 @@ from pabal.algo.dsac import DSACModel, compute_gradients
 from pabal.algo.flat import wire_tensor
 from pabal.messages import Batch, BatchReply, BatchRequest, Gradients, WeightsMessage
 from pabal.roles.rounds import RoundPlan
-from pabal.transport.base import Channel, Transport
+from pabal.transport.base import Channel, Subscription, Transport
 
 # How long a learner waits for newer weights before computing on the ones it has again.
 PACE_TIMEOUT_S = 1.0
@@ -65,12 +65,14 @@ class LearnerRole:
         group = plan.group_of(index) if plan else 0
         self.spare = group is None  # sync: a learner beyond the plan's groups computes nothing
         subscribed = not (shares_model or self.spare)
-        self._weights = transport.subscribe(Channel.WEIGHTS, group) if subscribed else None
+        self._weights: Subscription[WeightsMessage] | None = (
+            transport.subscribe(Channel.WEIGHTS, group) if subscribed else None
+        )
 
     def update(self) -> None:
         if self._weights is None:
             return
-        received: list[WeightsMessage] = self._weights.drain()
+        received = self._weights.drain()
         if not received:
             return
         latest = received[-1]

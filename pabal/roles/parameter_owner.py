@@ -11,7 +11,7 @@ from pabal.algo.dsac import DSACModel, DSACOptimizer, average_gradients
 from pabal.algo.flat import wire_tensor
 from pabal.messages import Gradients, WeightsMessage
 from pabal.roles.rounds import RoundPlan
-from pabal.transport.base import Channel, Transport
+from pabal.transport.base import Channel, Subscription, Transport
 
 # Larger entries would overflow Adam's float32 second moment (g^2 > 3.4e38) and kill those
 # coordinates for good; anything below is left to Adam, which is invariant to gradient scale.
@@ -65,7 +65,7 @@ class ParameterOwnerRole:
         self._rounds: dict[int, dict[int, Gradients[np.ndarray]]] = {}
         self._first_share_at: dict[int, float] = {}
         self._current_since = 0.0  # when the current round became current
-        self._inbox = transport.subscribe(Channel.GRADIENTS)
+        self._inbox: Subscription[Gradients[np.ndarray]] = transport.subscribe(Channel.GRADIENTS)
 
     @property
     def version(self) -> int:
@@ -73,7 +73,7 @@ class ParameterOwnerRole:
 
     def step(self) -> bool:
         """Take every gradient that has arrived, then close a sync round that waited too long."""
-        messages: list[Gradients[np.ndarray]] = self._inbox.drain()
+        messages = self._inbox.drain()
         for msg in messages:
             self.apply(msg)
         if self._rounds and time.monotonic() - self._round_clock() > ROUND_TIMEOUT_S:

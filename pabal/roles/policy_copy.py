@@ -7,7 +7,7 @@ import torch
 
 from pabal.algo.networks import TanhGaussianPolicy
 from pabal.messages import WeightsMessage
-from pabal.transport.base import Channel, Transport
+from pabal.transport.base import Channel, Subscription, Transport
 
 
 def load_policy(policy: TanhGaussianPolicy, flat: np.ndarray | None) -> bool:
@@ -28,10 +28,10 @@ class PolicyCopy:
         self.version = -1
         self.incarnation = -1
         self.rejected = 0
-        self._weights = transport.subscribe(Channel.POLICY)
+        self._weights: Subscription[WeightsMessage] = transport.subscribe(Channel.POLICY)
 
     def update(self) -> None:
-        received: list[WeightsMessage] = self._weights.drain()
+        received = self._weights.drain()
         if not received:
             return
         latest = received[-1]

@@ -18,7 +18,7 @@ from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
 from pabal.config import TrainConfig
 from pabal.messages import FlowMessage
 from pabal.roles.evaluator import Evaluation
-from pabal.transport.base import Channel, Transport
+from pabal.transport.base import Channel, Subscription, Transport
 
 # Weights are broadcast again after this long without an update.
 REPUBLISH_S = 0.5
@@ -46,15 +46,14 @@ class ActorDriver:
         self.role = builder.build_actor(cfg, index, env, transport, cfg.topology.buffers)
         if restarted:  # a restarted actor acts on the policy at once
             self.role.warmup_steps = 0
-        self._flow = transport.subscribe(Channel.FLOW)
+        self._flow: Subscription[FlowMessage] = transport.subscribe(Channel.FLOW)
         self._share = 1.0 / cfg.topology.actors
         # Per buffer: this actor's share of its last credit, and what had been sent it then.
         self._granted: dict[int, tuple[float, int]] = {}
         self.paused = 0
 
     def step(self) -> bool:
-        updates: list[FlowMessage] = self._flow.drain()
-        for flow in updates:
+        for flow in self._flow.drain():
             self._granted[flow.buffer] = (flow.credit * self._share, self.role.sent_to[flow.buffer])
         # Act only once a buffer is known to listen (Zenoh drops what nobody subscribes to),
         # and only while some buffer has credit left for this actor.

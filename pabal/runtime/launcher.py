@@ -26,7 +26,7 @@ from pabal.runtime.signals import StopRequest
 from pabal.runtime.supervisor import CannotRun, Supervisor, python_module
 from pabal.runtime.worker import client_transport
 from pabal.transport import keys
-from pabal.transport.base import Channel
+from pabal.transport.base import Channel, Subscription
 
 POLL_S = 0.1
 # Stopped after the others, in this order: the evaluator scores a policy that crossed an
@@ -88,8 +88,8 @@ class Recorder:
     def __init__(self, cfg: TrainConfig, run_dir: RunDir, transport) -> None:
         self.cfg = cfg
         self.run_dir = run_dir
-        self.episodes = transport.subscribe(Channel.EPISODES)
-        self.evals = transport.subscribe(Channel.EVAL)
+        self.episodes: Subscription[EpisodeMessage] = transport.subscribe(Channel.EPISODES)
+        self.evals: Subscription[EvalMessage] = transport.subscribe(Channel.EVAL)
         self._actor_base: dict[int, float] = {}
         self._actor_last: dict[int, float] = {}
         self.updates = 0
@@ -108,13 +108,11 @@ class Recorder:
             elif hb.role == "owner":
                 self.updates = int(hb.counters.get("updates", self.updates))
                 self._log_owner(hb)
-        episodes: list[EpisodeMessage] = self.episodes.drain()
-        for ep in episodes:
+        for ep in self.episodes.drain():
             self.recent_returns = ([*self.recent_returns, ep.episode_return])[-20:]
             values = {metrics.EPISODE_RETURN: ep.episode_return, metrics.EPISODE_LENGTH: ep.length}
             self.run_dir.write_metrics(self.env_steps, self.updates, values)
-        results: list[EvalMessage] = self.evals.drain()
-        for ev in results:
+        for ev in self.evals.drain():
             self.last_eval = ev.score
             record_evaluation(self.run_dir, self.env_steps, ev, self.cfg.eval.best_of)
 
@@ -176,8 +174,8 @@ class Launcher:
             self.run_dir.event("cannot_run", reason=message)
             print(f"pabal-launch: error: {message}")
             return EXIT_FAILED
-        control = transport.subscribe(Channel.CONTROL)
-        self._heartbeats = transport.subscribe_key(
+        control: Subscription[Control] = transport.subscribe(Channel.CONTROL)
+        self._heartbeats: Subscription[Heartbeat] = transport.subscribe_key(
             keys.all_heartbeats(self.cfg.run.name), Channel.HEARTBEAT
         )
         c = self.cfg.cluster
@@ -202,7 +200,7 @@ class Launcher:
 
     def _loop(self, transport, control, recorder: Recorder | None, progress) -> int:
         while not self._stop:
-            beats: list[Heartbeat] = self._heartbeats.drain()
+            beats = self._heartbeats.drain()
             now = time.monotonic()
             self._liveness.observe(beats, now)
             try:
@@ -213,8 +211,7 @@ class Launcher:
                 self.run_dir.event("cannot_run", reason=str(exc))
                 print(f"pabal-launch: error: {exc}")
                 return EXIT_FAILED
-            commands: list[Control] = control.drain()
-            if any(c.command == "stop" for c in commands) and not self.leader:
+            if any(c.command == "stop" for c in control.drain()) and not self.leader:
                 return EXIT_OK
             if recorder is not None:
                 recorder.poll(beats)

@@ -19,7 +19,7 @@ from pabal.messages import Control
 from pabal.runtime.drivers import host
 from pabal.runtime.signals import StopRequest
 from pabal.runtime.telemetry import Heartbeater
-from pabal.transport.base import Channel
+from pabal.transport.base import Channel, Subscription
 from pabal.transport.hosted import HostedTransport
 from pabal.transport.zenoh_transport import ZenohTransport, session_config, tls_settings
 
@@ -44,7 +44,7 @@ def serve(cfg: TrainConfig, procs: list[tuple[str, int]], restarts: int) -> int:
     name = f"{procs[0][0]}-{procs[0][1]}"
     session = client_transport(cfg, name, procs[0][0], remote_only=len(procs) > 1)
     transport = HostedTransport(session) if len(procs) > 1 else session
-    control = transport.subscribe(Channel.CONTROL)
+    control: Subscription[Control] = transport.subscribe(Channel.CONTROL)
     # The process's transport counters go with its first role's heartbeats only.
     hearts = [
         Heartbeater(transport, r, i, restarts, with_transport=n == 0)
@@ -59,7 +59,7 @@ def serve(cfg: TrainConfig, procs: list[tuple[str, int]], restarts: int) -> int:
             for driver in drivers:
                 did = driver.step() or did
             transport.pump()
-            commands: list[Control] = control.drain()
+            commands = control.drain()
             if any(c.command == "stop" for c in commands):
                 break
             if os.getppid() != launcher:  # the launcher died without stopping us

@@ -8,24 +8,27 @@ or as separate processes over Zenoh. The channels and their delivery rules are d
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 from pabal.transport.channels import Channel
 
 __all__ = ["Channel", "Subscription", "Transport"]
 
+M = TypeVar("M", covariant=True)
 
-class Subscription(Protocol):
-    """One subscriber's queue of received messages."""
 
-    def drain(self, limit: int | None = None) -> list:
+class Subscription(Protocol[M]):
+    """One subscriber's queue of received messages, of the channel's message type (typed
+    where it is held: `self._flow: Subscription[FlowMessage] = transport.subscribe(...)`)."""
+
+    def drain(self, limit: int | None = None) -> list[M]:
         """Take what has arrived (oldest first), at most `limit` messages."""
 
 
 class Transport(Protocol):
     """Non-blocking message passing between roles."""
 
-    def subscribe(self, channel: Channel, index: int | None = None) -> Subscription:
+    def subscribe(self, channel: Channel, index: int | None = None) -> Subscription[Any]:
         """Start receiving `channel` (addressed to `index`, when given); every subscriber
         gets every message."""
 

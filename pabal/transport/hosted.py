@@ -20,12 +20,12 @@ from pabal.transport.zenoh_transport import ZenohSubscription, ZenohTransport
 class HostedSubscription:
     """What this process's roles sent, then what came from other processes."""
 
-    def __init__(self, local: InProcSubscription, remote: ZenohSubscription) -> None:
+    def __init__(self, local: InProcSubscription[Any], remote: ZenohSubscription) -> None:
         self.local = local
         self.remote = remote
         self._keep = KEEP_LAST.get(local.channel)
 
-    def drain(self, limit: int | None = None) -> list:
+    def drain(self, limit: int | None = None) -> list[Any]:
         out = self.local.drain(limit)
         if limit is None or len(out) < limit:
             out += self.remote.drain(None if limit is None else limit - len(out))

@@ -4,26 +4,28 @@ from __future__ import annotations
 
 from collections import Counter, deque
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 from pabal.transport.base import Channel
 from pabal.transport.channels import KEEP_LAST
 
+M = TypeVar("M")
 
-class InProcSubscription:
+
+class InProcSubscription(Generic[M]):
     """A bounded queue; when full, the oldest message is dropped and counted."""
 
     def __init__(self, channel: Channel, maxlen: int, counts: Counter[str]) -> None:
         self.channel = channel
-        self.queue: deque = deque(maxlen=maxlen)
+        self.queue: deque[M] = deque(maxlen=maxlen)
         self._counts = counts
 
-    def put(self, message: Any) -> None:
+    def put(self, message: M) -> None:
         if len(self.queue) == self.queue.maxlen and self.channel not in KEEP_LAST:
             self._counts[f"dropped/{self.channel.value}"] += 1
         self.queue.append(message)
 
-    def drain(self, limit: int | None = None) -> list:
+    def drain(self, limit: int | None = None) -> list[M]:
         n = len(self.queue) if limit is None else min(limit, len(self.queue))
         return [self.queue.popleft() for _ in range(n)]
 
@@ -33,12 +35,14 @@ class InProcTransport:
 
     def __init__(self, queue_size: int = 1024) -> None:
         self.queue_size = queue_size
-        self._subs: dict[tuple[Channel, int | None], list[InProcSubscription]] = {}
+        self._subs: dict[tuple[Channel, int | None], list[InProcSubscription[Any]]] = {}
         self._handlers: dict[tuple[Channel, int], Callable[[Any], Any]] = {}
         self._counts: Counter[str] = Counter()
 
-    def subscribe(self, channel: Channel, index: int | None = None) -> InProcSubscription:
-        sub = InProcSubscription(channel, KEEP_LAST.get(channel, self.queue_size), self._counts)
+    def subscribe(self, channel: Channel, index: int | None = None) -> InProcSubscription[Any]:
+        sub: InProcSubscription[Any] = InProcSubscription(
+            channel, KEEP_LAST.get(channel, self.queue_size), self._counts
+        )
         self._subs.setdefault((channel, index), []).append(sub)
         return sub
 

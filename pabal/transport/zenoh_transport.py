@@ -129,7 +129,7 @@ class ZenohSubscription:
             self._bytes -= len(data) + PAYLOAD_OVERHEAD
             return key, data
 
-    def drain(self, limit: int | None = None) -> list:
+    def drain(self, limit: int | None = None) -> list[Any]:
         """Decode what has arrived. Keep-last channels return only their newest messages, but
         decode every payload first, so that each malformed one is counted."""
         out = []
