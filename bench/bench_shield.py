@@ -1,13 +1,15 @@
 """Latency of the safety shield with 8 surrounding vehicles (300 constraints), against cvxpy.
 
 Usage: python bench/bench_shield.py [--scenes 2000] [--cvxpy-scenes 200] [--repeats 5]
-                                    [--curved] [--seed 0]
+                                    [--curved] [--seed 0] [--tight 0]
 
 Scenes: a three-lane highway (lanes 3.75 m, edge points every 5 m), straight, or with
 --curved an arc of 300 m radius, with the ego in a random lane and the paper's 8 neighbours
 (leader and follower in its lane and both adjacent ones, plus one more ahead in each adjacent
 lane, wrapped into the road when the ego is in an outer lane), random gaps and speeds, and a
-random policy action a* in the bounds. The same correction (the same SQP, starts and stopping
+random policy action a* in the bounds; with --tight F a share F of the scenes puts the
+leader in the ego's lane 0.2-2 m ahead and slower, so that no action meets the barrier (the
+infeasible case). The same correction (the same SQP, starts and stopping
 rule) is timed in four ways, each call the best of --repeats runs to keep other processes on
 this shared machine out of the figures:
 
@@ -18,7 +20,8 @@ this shared machine out of the figures:
     cvxpy, Clarabel       the same cvxpy problem solved by Clarabel
 
 Percentiles are over the calls that needed a correction (status corrected or infeasible), the
-part the issue's 1 ms goal is about, and over all calls.
+part a 1 ms budget is about, and over all calls; for the shipped shield and its look-ahead also
+per status of the answer (unchanged, corrected, infeasible).
 """
 
 from __future__ import annotations
@@ -39,8 +42,12 @@ N_LANES = 3
 CURVE_RADIUS = 300.0
 
 
-def make_scene(rng: np.random.Generator, curved: bool = False) -> tuple[World, np.ndarray]:
-    """One random highway scene with 8 neighbours and a random action in the bounds."""
+def make_scene(
+    rng: np.random.Generator, curved: bool = False, tight: bool = False
+) -> tuple[World, np.ndarray]:
+    """One random highway scene with 8 neighbours and a random action in the bounds; `tight`:
+    the leader in the ego's lane 0.2-2 m ahead and 5-15 m/s slower, which no action can
+    keep clear of in one step (the infeasible case)."""
     lane = int(rng.integers(N_LANES))
     ego_v = rng.uniform(12.0, 30.0)
     ego = np.array(
@@ -53,9 +60,11 @@ def make_scene(rng: np.random.Generator, curved: bool = False) -> tuple[World, n
         gap = rng.uniform(2.0, 35.0) if offset == 0 else rng.uniform(-4.0, 35.0)
         if len(others) >= 6:
             gap += 25.0
+        v = max(ego_v + rng.normal(0.0, 4.0), 0.0)
+        if tight and not others:  # the first row is the leader in the ego's lane
+            gap, v = rng.uniform(0.2, 2.0), max(ego_v - rng.uniform(5.0, 15.0), 0.0)
         x = ahead * (gap + (5.0 + length) / 2.0)
         y = (other_lane + 0.5) * LANE + rng.normal(0.0, 0.3)
-        v = max(ego_v + rng.normal(0.0, 4.0), 0.0)
         others.append([x, y, rng.normal(0.0, 0.02), v, length, 1.9])
     xs = np.arange(-120.0, 121.0, 5.0)
     left = np.stack([xs, np.full_like(xs, N_LANES * LANE)], axis=1)
@@ -151,11 +160,12 @@ def _keep_all(g: np.ndarray, *_: np.ndarray) -> np.ndarray:
 
 def _time(
     shield: SafetyShield, scenes: list[tuple[World, np.ndarray]], repeats: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per scene: the best of `repeats` calls (ms), and whether a correction was needed."""
+) -> tuple[np.ndarray, np.ndarray, list[Status]]:
+    """Per scene: the best of `repeats` calls (ms), whether a correction was needed, and the
+    status of the answer."""
     for world, action in scenes[:20]:
         shield.correct(world, action)
-    times, needed = [], []
+    times, statuses = [], []
     for world, action in scenes:
         best = np.inf
         for _ in range(repeats):
@@ -163,8 +173,22 @@ def _time(
             result = shield.correct(world, action)
             best = min(best, time.perf_counter() - start)
         times.append(best * 1e3)
-        needed.append(result.status is not Status.UNCHANGED)
-    return np.array(times), np.array(needed, dtype=bool)
+        statuses.append(result.status)
+    needed = np.array([st is not Status.UNCHANGED for st in statuses], dtype=bool)
+    return np.array(times), needed, statuses
+
+
+def print_by_status(name: str, times: np.ndarray, statuses: list[Status]) -> None:
+    """p50 / p99 / max of one row's calls, per status of the answer."""
+    cells = []
+    for status in Status:
+        t = times[np.array([st is status for st in statuses], dtype=bool)]
+        if len(t):
+            cells.append(
+                f"{status.value} {len(t)}: {np.percentile(t, 50):.3f} / "
+                f"{np.percentile(t, 99):.3f} / {t.max():.3f}"
+            )
+    print(f"{name:<34}" + "; ".join(cells))
 
 
 def main() -> None:
@@ -174,11 +198,16 @@ def main() -> None:
     parser.add_argument("--curved", action="store_true", help="an arc instead of a straight road")
     parser.add_argument("--repeats", type=int, default=5, help="best of this many calls")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--tight", type=float, default=0.0, help="share of scenes with a leader too close (0-1)"
+    )
     args = parser.parse_args()
     if args.scenes < 1 or args.cvxpy_scenes < 0 or args.repeats < 1:
         parser.error("--scenes and --repeats must be at least 1, --cvxpy-scenes at least 0")
+    if not 0.0 <= args.tight <= 1.0:
+        parser.error("--tight must be a share between 0 and 1")
     rng = np.random.default_rng(args.seed)
-    scenes = [make_scene(rng, args.curved) for _ in range(args.scenes)]
+    scenes = [make_scene(rng, args.curved, rng.random() < args.tight) for _ in range(args.scenes)]
 
     shield = SafetyShield(lam=0.5)
     rows = [("shield", *_time(shield, scenes, args.repeats))]
@@ -194,8 +223,8 @@ def main() -> None:
         for label, solver in baselines if args.cvxpy_scenes > 0 else []:
             baseline = SafetyShield(0.5)
             baseline._qp = CvxpyQp(solver)
-            times, needed = _time(baseline, scenes[: args.cvxpy_scenes], args.repeats)
-            rows.append((f"{label} ({baseline._qp.solver_name})", times, needed))
+            times, needed, statuses = _time(baseline, scenes[: args.cvxpy_scenes], args.repeats)
+            rows.append((f"{label} ({baseline._qp.solver_name})", times, needed, statuses))
     finally:
         shield_core._reachable = prune
 
@@ -209,14 +238,17 @@ def main() -> None:
     )
     print(f"cvxpy rows: the first {args.cvxpy_scenes} scenes; best of {args.repeats} per call")
     print(f"{'ms per call, corrections':<34}{'p50':>8}{'p99':>8}{'max':>8}   all calls: p50, p99")
-    for name, times, mask in rows:
+    for name, times, mask, _ in rows:
         c = times[mask]
         print(
             f"{name:<34}{np.percentile(c, 50):8.3f}{np.percentile(c, 99):8.3f}{c.max():8.3f}"
             f"   {np.percentile(times, 50):.3f}, {np.percentile(times, 99):.3f}"
         )
+    print(f"{'ms per call by answer':<34}status calls: p50 / p99 / max")
+    for name, times, _, statuses in rows[:2]:
+        print_by_status(name, times, statuses)
     ours = rows[0][1][needed]
-    for name, times, mask in rows[3:]:
+    for name, times, mask, _ in rows[3:]:
         for q in (50, 99):
             ratio = np.percentile(times[mask], q) / np.percentile(ours, q)
             print(f"{name} / shield at p{q}: {ratio:.1f}x")
