@@ -153,7 +153,8 @@ class ActorRole:
 
     def flush(self, limit: int | None = None) -> None:
         """Send what is buffered (at most the `limit` oldest) to the next buffer (round-robin)."""
-        sent, self._chunk = self._chunk[:limit], self._chunk[len(self._chunk[:limit]) :]
+        n = len(self._chunk) if limit is None else min(limit, len(self._chunk))
+        sent, self._chunk = self._chunk[:n], self._chunk[n:]
         if not sent:
             return
         obs, action, reward, next_obs, term, trunc = zip(*sent, strict=True)

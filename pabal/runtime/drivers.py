@@ -70,11 +70,10 @@ class ActorDriver:
         """A paused actor sends what waits for its next chunk, as far as credit is left: a share
         can be smaller than a chunk, and actors that each kept one would wait for buffers that
         wait for them."""
-        left = self._credit_left(0)
-        best = max(left, key=left.__getitem__, default=None)
-        if self.role.pending and best is not None and left[best] >= 1:
-            self.role.next_buffer = best
-            self.role.flush(int(left[best]))
+        target = self._buffer_with_credit(0) if self.role.pending else None
+        if target is not None:
+            self.role.next_buffer = target
+            self.role.flush(int(self._credit_left(0)[target]))
 
     def _credit_left(self, pending: int) -> dict[int, float]:
         """Per buffer, this actor's share of its credit left after `pending` more transitions."""
