@@ -421,7 +421,7 @@ def render_summary(s: RunSummary) -> Table:
             f"{si(s.env_steps_per_s)} env steps/s, {si(s.updates_per_s)} updates/s",
         ),
         ("final eval", _eval(s)),
-        ("time to quality", _quality(s)),
+        *([("time to quality", _quality(s))] if s.final_outcomes else []),  # success rates
         *([("verdict", s.verdict)] if s.verdict else []),
         (
             "training",

@@ -71,6 +71,7 @@ def test_summary_of_a_single_process_run_matches_its_metrics(tiny, capsys):
     text = capsys.readouterr().out
     assert "finished" in text and f"score {scores[-1]:.2f}" in text
     assert f"updates {ckpt:,}" in text and "env steps 300 (100%)" in text
+    assert "time to quality" not in text  # nothing to reach without success rates
 
 
 def write_run(root: Path, rows: list[tuple], events: list[tuple[str, dict]]) -> Path:
@@ -85,7 +86,7 @@ def write_run(root: Path, rows: list[tuple], events: list[tuple[str, dict]]) -> 
     return root
 
 
-def test_cluster_log_restarts_outcomes_and_resumed_clock(tmp_path):
+def test_cluster_log_restarts_outcomes_and_resumed_clock(tmp_path, capsys):
     rows = [
         (1.0, 100, 10, "eval/score", -50.0),
         (1.0, 100, 10, "eval/return_mean", -60.0),
@@ -128,6 +129,7 @@ def test_cluster_log_restarts_outcomes_and_resumed_clock(tmp_path):
     assert all(rate >= 0 for _, rate, _ in throughput(read_rows(root)))
     assert main([str(root)]) == EXIT_OK
     assert (root / "plots" / "success_rate.png").exists()
+    assert "90% and 95% not reached" in capsys.readouterr().out
 
 
 def test_unfinished_and_interrupted_runs(tmp_path):
