@@ -98,12 +98,23 @@ def resolve_weights(
 ) -> RewardWeights:
     """The reading's weights, or given ones, or the reading's with some fields replaced (a
     mapping, as a config file gives them: `reward_weights: {k_c1: -150}`)."""
-    if weights is None or isinstance(weights, RewardWeights):
-        return weights or default_weights(reading)
+    if weights is None:
+        return default_weights(reading)
+    if isinstance(weights, RewardWeights):
+        return weights
+    if not isinstance(weights, Mapping):
+        raise ValueError(f"reward_weights must map weight names to numbers, got {weights!r}")
     known = {f.name for f in fields(RewardWeights)}
     unknown = sorted(set(weights) - known)
     if unknown:
         raise ValueError(f"reward_weights: unknown {unknown}; known: {sorted(known)}")
+    for name, value in weights.items():
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not math.isfinite(value)
+        ):
+            raise ValueError(f"reward_weights.{name} must be a finite number, got {value!r}")
     return replace(default_weights(reading), **{k: float(v) for k, v in weights.items()})
 
 

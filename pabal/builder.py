@@ -39,7 +39,7 @@ def make_env(cfg: EnvConfig, for_eval: bool = False) -> gym.Env:
         env = gym.make(cfg.id, max_episode_steps=cfg.max_episode_steps, **kwargs)
     except gym.error.Error as exc:
         raise ConfigError(f"env.id: cannot make {cfg.id!r}: {exc}") from None
-    except TypeError as exc:
+    except (TypeError, ValueError) as exc:  # an unknown keyword, or a value out of range
         raise ConfigError(f"env.kwargs: {cfg.id} rejects them: {exc}") from None
     for name, space in (("observation", env.observation_space), ("action", env.action_space)):
         if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:

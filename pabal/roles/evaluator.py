@@ -18,7 +18,6 @@ from pabal.rundir import RunDir
 from pabal.transport.base import Channel, Transport
 
 
-# Outcomes the merge env reports, in display order; others follow alphabetically.
 def eval_metrics(result: EvalMessage) -> dict[str, float]:
     """metrics.csv values of one evaluation: score, mean return and `eval/<outcome>_rate`."""
     values = {

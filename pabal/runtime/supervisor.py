@@ -44,8 +44,13 @@ class Child:
     died_at: float | None = None
 
 
+# A worker's exit code for input it cannot run with (a config its env rejects): restarting
+# cannot mend that, so the run stops at once with the worker's own one-line error.
+BAD_INPUT_EXIT = 2
+
+
 class CannotRun(Exception):
-    """A process kept failing past its restart budget."""
+    """A process kept failing past its restart budget, or exited for bad input."""
 
 
 class Supervisor:
@@ -121,6 +126,8 @@ class Supervisor:
             code = child.proc.poll()
             if code is None:
                 continue
+            if child.restart_at is None and code == BAD_INPUT_EXIT and child.worker:
+                raise CannotRun(f"{child.name} cannot run: {_last_line(child.log)}")
             if child.restart_at is None:
                 child.died_at = now
                 if now - child.started_at >= HEALTHY_S:
@@ -194,3 +201,12 @@ def _signal(child: Child, sig: int) -> None:
 
 def python_module(module: str, *args: str) -> list[str]:
     return [sys.executable, "-m", module, *args]
+
+
+def _last_line(log: Path) -> str:
+    """The last non-empty line of a child's log (its error), or a pointer to the log."""
+    try:
+        lines = [line for line in log.read_text(errors="replace").splitlines() if line.strip()]
+    except OSError:
+        lines = []
+    return lines[-1].strip() if lines else f"see {log}"

@@ -18,6 +18,7 @@ from pabal.config import ROLES, ConfigError, TrainConfig, load_config
 from pabal.messages import Control
 from pabal.runtime.drivers import host
 from pabal.runtime.signals import StopRequest
+from pabal.runtime.supervisor import BAD_INPUT_EXIT
 from pabal.runtime.telemetry import Heartbeater
 from pabal.transport.base import Channel, Subscription
 from pabal.transport.hosted import HostedTransport
@@ -52,7 +53,12 @@ def serve(cfg: TrainConfig, procs: list[tuple[str, int]], restarts: int) -> int:
     ]
     for heart in hearts:
         heart.beat({}, state="starting")  # visible at once, before the (slower) role build
-    drivers = host(cfg, procs, transport, restarts)
+    try:
+        drivers = host(cfg, procs, transport, restarts)
+    except ConfigError as exc:  # e.g. env kwargs the env rejects: a restart cannot mend it
+        print(f"pabal worker: error: {exc}", flush=True)
+        transport.close()
+        return BAD_INPUT_EXIT
     try:
         while not stop:
             did = False

@@ -136,3 +136,17 @@ def test_a_mapping_replaces_some_of_the_readings_weights():
     assert resolve_weights("task", given) is given
     with pytest.raises(ValueError, match=r"unknown \['kc1'\]"):
         resolve_weights("task", {"kc1": -150})
+
+
+@pytest.mark.parametrize(
+    ("weights", "message"),
+    [
+        ({"k_c1": "a lot"}, r"reward_weights\.k_c1 must be a finite number"),
+        ({"failure": float("nan")}, r"reward_weights\.failure must be a finite number"),
+        ({"k_s": True}, r"reward_weights\.k_s must be a finite number"),
+        ([-150], "must map weight names to numbers"),
+    ],
+)
+def test_bad_reward_weights_name_the_field(weights, message):
+    with pytest.raises(ValueError, match=message):
+        resolve_weights("task", weights)

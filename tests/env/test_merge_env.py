@@ -440,3 +440,15 @@ def test_lane_end_distance_is_the_last_element(empty_road):
     assert obs[56] == pytest.approx((G.accel_end_x - 151.0) / 100.0, abs=1e-3)
     start, _ = empty_road.reset(seed=0)
     assert 1.8 < start[56] < 2.0  # on the ramp, about 190 m from the lane's end
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [({"density": "foo"}, "density must be one of"), ({"reward_weights": {"kc1": 1}}, "kc1")],
+)
+def test_env_kwargs_the_env_rejects_are_a_config_error(kwargs, message):
+    from pabal import builder
+    from pabal.config import ConfigError, EnvConfig
+
+    with pytest.raises(ConfigError, match=f"env.kwargs: {ENV_ID} rejects them: .*{message}"):
+        builder.make_env(EnvConfig(id=ENV_ID, kwargs=kwargs))

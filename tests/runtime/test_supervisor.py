@@ -74,3 +74,19 @@ def test_stop_all_stops_in_stages_each_after_the_previous_is_gone(tmp_path):
     stopped = order.read_text().split()
     assert set(stopped[:2]) == {"actor:0", "buffer:0"}
     assert set(stopped[2:4]) == {"evaluator:0", "owner:0"} and stopped[4] == "router"
+
+
+def test_a_worker_exiting_for_bad_input_stops_the_run_at_once_with_its_error(tmp_path):
+    bad = [
+        sys.executable,
+        "-c",
+        "print('pabal worker: error: env.kwargs: nope'); raise SystemExit(2)",
+    ]
+    s = Supervisor(max_restarts=3, backoff_s=0.05)
+    s.add("actor:0", bad, tmp_path / "a.log")
+    s.start_all()
+    with pytest.raises(
+        CannotRun, match=r"actor:0 cannot run: pabal worker: error: env\.kwargs: nope"
+    ):
+        poll_until(s, lambda e: False)
+    assert (tmp_path / "a.log").read_text().count("--- start") == 1  # not restarted
