@@ -124,10 +124,10 @@ def single_rates(seconds: float) -> tuple[float, float]:
         cfg = validate_config(data)
         trainer = SingleProcessTrainer(cfg, RunDir(Path(tmp) / RUN, resume=False))
         while trainer.owner.version < 50:
-            trainer._iteration()
+            trainer.step()
         steps0, updates0, t0 = trainer.actor.env_steps, trainer.owner.version, time.monotonic()
         while time.monotonic() - t0 < seconds:
-            trainer._iteration()
+            trainer.step()
         dt = time.monotonic() - t0
         rates = (trainer.actor.env_steps - steps0) / dt, (trainer.owner.version - updates0) / dt
         trainer.close()

@@ -1,6 +1,6 @@
 """Builds environments, the model and every role from a config.
 
-Single-process mode and the distributed runtime both call these functions, so a role is the
+The drivers call these, in a cluster's processes and in single mode alike, so a role is the
 same object wherever it runs.
 """
 
@@ -23,6 +23,7 @@ from pabal.roles.evaluator import EvaluatorRole
 from pabal.roles.learner import LearnerRole
 from pabal.roles.parameter_owner import ParameterOwnerRole
 from pabal.roles.rounds import RoundPlan
+from pabal.runtime.clock import WALL_CLOCK, Clock
 from pabal.transport.base import Transport
 
 # Gymnasium namespaces whose environments register when this module is imported.
@@ -90,7 +91,7 @@ def build_policy(cfg: TrainConfig, env: gym.Env) -> TanhGaussianPolicy:
 def build_actor(
     cfg: TrainConfig, index: int, env: gym.Env, transport: Transport, num_buffers: int
 ) -> ActorRole:
-    num_actors = cfg.topology.actors if cfg.mode != "single" else 1
+    num_actors = cfg.topology.actors if cfg.mode != "single" else 1  # single: one of each
     return ActorRole(
         index,
         env,
@@ -165,6 +166,7 @@ def build_learner(
     num_buffers: int,
     num_learners: int,
     shares_model: bool = False,
+    clock: Clock = WALL_CLOCK,
 ) -> LearnerRole:
     plan = round_plan(cfg, num_learners)
     batch_size = cfg.algo.batch_size
@@ -182,6 +184,7 @@ def build_learner(
         plan=plan,
         seed=cfg.run.seed + 3000 * (index + 1),
         shares_model=shares_model,
+        clock=clock,
     )
 
 
@@ -199,7 +202,11 @@ def round_plan(cfg: TrainConfig, num_learners: int) -> RoundPlan | None:
 
 
 def build_owner(
-    cfg: TrainConfig, model: DSACModel, transport: Transport, num_learners: int
+    cfg: TrainConfig,
+    model: DSACModel,
+    transport: Transport,
+    num_learners: int,
+    clock: Clock = WALL_CLOCK,
 ) -> ParameterOwnerRole:
     optimizer = DSACOptimizer(model, total_updates=cfg.budget.updates)
     return ParameterOwnerRole(
@@ -211,6 +218,7 @@ def build_owner(
         plan=round_plan(cfg, num_learners),
         max_staleness=cfg.owner.max_staleness or 0,
         publish_interval=cfg.owner.publish_interval,
+        clock=clock,
     )
 
 

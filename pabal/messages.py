@@ -161,6 +161,15 @@ class Heartbeat:
 
 @dataclass(frozen=True)
 class Control:
-    """A command from the launcher to every process of the run (`stop`)."""
+    """A command from the launcher to every process of the run: `STOP` (interrupted, or a
+    process told to leave), or `FINISH` (the budget is reached: the evaluator scores the
+    newest policy before it leaves, as single mode's does)."""
 
     command: str
+
+    @property
+    def ends_run(self) -> bool:
+        return self.command in (STOP, FINISH)
+
+
+STOP, FINISH = "stop", "finish"

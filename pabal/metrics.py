@@ -1,7 +1,7 @@
 """Every metric name a run writes to metrics.csv (and TensorBoard), declared once.
 
-Names are `<role>/<what>`. Besides these, the cluster's metrics.csv takes each process's
-heartbeat counters under `<role>/<counter>` (e.g. `owner/partial_rounds`).
+Names are `<role>/<what>`; both modes write the same ones for the same config
+(`pabal.runtime.recorder`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ Q_STD = "learner/q_std"
 ENTROPY = "learner/entropy"
 ALPHA = "learner/alpha"
 STALE_DROPPED = "owner/stale_dropped"  # gradients the owner dropped as computed on old weights
-BUFFER_SIZE = "buffer/size"  # single-process mode: transitions stored
+BUFFER_SIZE = "buffer/size"  # transitions stored, over all buffers
 
 
 def outcome_rate(outcome: str) -> str:

@@ -12,11 +12,14 @@ from pabal.messages import Batch, BatchReply
 from pabal.roles import learner as learner_module
 from pabal.roles.learner import LearnerRole
 from pabal.roles.rounds import RoundPlan
+from pabal.runtime.clock import Clock
 from pabal.transport.base import Channel
 from pabal.transport.inproc import InProcTransport
 
 
-def make_learner(index: int = 0, plan: RoundPlan | None = None) -> tuple[LearnerRole, object]:
+def make_learner(
+    index: int = 0, plan: RoundPlan | None = None, clock: Clock = lambda: 100.0
+) -> tuple[LearnerRole, object]:
     transport = InProcTransport()
     model = DSACModel(
         3, torch.tensor([-1.0]), torch.tensor([1.0]), AlgoConfig(hidden_layers=1, hidden_units=8)
@@ -24,24 +27,24 @@ def make_learner(index: int = 0, plan: RoundPlan | None = None) -> tuple[Learner
     batch = Batch(*(np.zeros(s, np.float32) for s in [(4, 3), (4, 1), (4,), (4, 3), (4,)]))
     transport.serve(Channel.BATCH, 0, lambda req: BatchReply(batch))
     grads = transport.subscribe(Channel.GRADIENTS)
-    role = LearnerRole(index, model, transport, num_buffers=1, batch_size=4, seed=0, plan=plan)
+    role = LearnerRole(
+        index, model, transport, num_buffers=1, batch_size=4, seed=0, plan=plan, clock=clock
+    )
     return role, grads
 
 
-def test_waits_for_newer_weights(monkeypatch):
-    learner, grads = make_learner()
+def test_waits_for_newer_weights():
     now = [100.0]
-    monkeypatch.setattr(learner_module.time, "monotonic", lambda: now[0])
+    learner, grads = make_learner(clock=lambda: now[0])
     assert learner.step() and not learner.step()  # second gradient on the same version waits
     assert learner.waiting == 1 and len(grads.drain()) == 1
     learner.model.version += 1  # newer weights arrived
     assert learner.step()
 
 
-def test_goes_on_when_the_owner_is_quiet(monkeypatch):
-    learner, grads = make_learner()
+def test_goes_on_when_the_owner_is_quiet():
     now = [100.0]
-    monkeypatch.setattr(learner_module.time, "monotonic", lambda: now[0])
+    learner, grads = make_learner(clock=lambda: now[0])
     assert learner.step() and not learner.step()
     now[0] += learner_module.PACE_TIMEOUT_S + 0.1  # no newer weights: gradients were dropped
     assert learner.step()
@@ -69,8 +72,7 @@ def sent_rounds(learner: LearnerRole, grads, steps: int) -> list[tuple[int, int]
     return [(g.round, g.version) for g in grads.drain()]
 
 
-def test_a_pipelined_learner_computes_one_round_ahead_then_waits(monkeypatch):
-    monkeypatch.setattr(learner_module.time, "monotonic", lambda: 100.0)
+def test_a_pipelined_learner_computes_one_round_ahead_then_waits():
     learner, grads = make_learner(plan=RoundPlan(learners=1, rounds_in_flight=2))
     assert sent_rounds(learner, grads, 3) == [(0, 0), (1, 0)]
     assert learner.waiting == 1
@@ -80,8 +82,7 @@ def test_a_pipelined_learner_computes_one_round_ahead_then_waits(monkeypatch):
     assert sent_rounds(learner, grads, 3) == [(3, 3), (4, 3)]
 
 
-def test_grouped_learners_take_their_groups_rounds(monkeypatch):
-    monkeypatch.setattr(learner_module.time, "monotonic", lambda: 100.0)
+def test_grouped_learners_take_their_groups_rounds():
     plan = RoundPlan(learners=2, rounds_in_flight=2, groups=2)
     learner, grads = make_learner(index=1, plan=plan)
     assert sent_rounds(learner, grads, 2) == [(1, 0)]  # round 3 needs version 2
@@ -89,17 +90,17 @@ def test_grouped_learners_take_their_groups_rounds(monkeypatch):
     assert sent_rounds(learner, grads, 2) == [(3, 2)]
 
 
-def test_a_sync_learner_resends_its_newest_round_when_the_owner_is_quiet(monkeypatch):
+def test_a_sync_learner_resends_its_newest_round_when_the_owner_is_quiet():
     now = [100.0]
-    monkeypatch.setattr(learner_module.time, "monotonic", lambda: now[0])
-    learner, grads = make_learner(plan=RoundPlan(learners=1, rounds_in_flight=1))
+    learner, grads = make_learner(
+        plan=RoundPlan(learners=1, rounds_in_flight=1), clock=lambda: now[0]
+    )
     assert sent_rounds(learner, grads, 2) == [(0, 0)]
     now[0] += learner_module.PACE_TIMEOUT_S + 0.1
     assert sent_rounds(learner, grads, 1) == [(0, 0)]
 
 
-def test_a_new_owner_life_restarts_the_rounds(monkeypatch):
-    monkeypatch.setattr(learner_module.time, "monotonic", lambda: 100.0)
+def test_a_new_owner_life_restarts_the_rounds():
     learner, grads = make_learner(plan=RoundPlan(learners=1, rounds_in_flight=1))
     learner.model.version = 5
     assert sent_rounds(learner, grads, 1) == [(5, 5)]

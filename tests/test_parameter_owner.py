@@ -118,11 +118,11 @@ def test_weights_are_broadcast_every_publish_interval():
     assert all(w.incarnation == 7 for w in got)
 
 
-def test_the_policy_goes_to_actors_at_most_every_policy_interval(monkeypatch):
+def test_the_policy_goes_to_actors_at_most_every_policy_interval():
     role, transport = owner()
     role.policy_interval_s = 0.05
     clock = [100.0]
-    monkeypatch.setattr(parameter_owner.time, "monotonic", lambda: clock[0])
+    role.clock = lambda: clock[0]
     policy, weights = transport.subscribe(Channel.POLICY), transport.subscribe(Channel.WEIGHTS, 0)
     sent: list[int] = []
     versions: list[int] = []
@@ -171,10 +171,10 @@ def test_sync_drops_shares_of_any_older_version_and_a_repeat_replaces_a_share():
     assert role.version == 1 and len(role._rounds[1]) == 1
 
 
-def test_a_sync_round_missing_a_learner_is_applied_after_the_timeout(monkeypatch):
+def test_a_sync_round_missing_a_learner_is_applied_after_the_timeout():
     role, _ = owner(combine="sync", learners=3)
     clock = [100.0]
-    monkeypatch.setattr(parameter_owner.time, "monotonic", lambda: clock[0])
+    role.clock = lambda: clock[0]
     role.apply(share(role, 0, 1.0, 10))
     role.step()
     assert role.version == 0
@@ -224,13 +224,13 @@ def test_a_share_of_a_round_already_applied_is_stale():
     assert role.stale_dropped == 1 and role.version == 1
 
 
-def test_a_round_whose_whole_group_is_gone_is_skipped_after_the_timeout(monkeypatch):
+def test_a_round_whose_whole_group_is_gone_is_skipped_after_the_timeout():
     """Learner 0 (even rounds) is gone: round 0 never gets a share, round 1 waits behind it.
     After the timeout the owner publishes the same weights as version 1 and applies round 1."""
     role, transport = owner(combine="sync", learners=2, rounds_in_flight=2, groups=2)
     groups = [transport.subscribe(Channel.WEIGHTS, g) for g in range(2)]
     clock = [100.0]
-    monkeypatch.setattr(parameter_owner.time, "monotonic", lambda: clock[0])
+    role.clock = lambda: clock[0]
     before = role.model.flat["critic"].data.clone()
     role.apply(share(role, 1, 1.0, version=0, round_=1))
     role.step()

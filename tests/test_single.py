@@ -21,7 +21,7 @@ from pabal.single import SingleProcessTrainer
 def train(cfg, resume=False):
     run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=resume)
     run_dir.save_config(cfg)
-    trainer = SingleProcessTrainer(cfg, run_dir, resume=resume)
+    trainer = SingleProcessTrainer(cfg, run_dir)
     try:
         return trainer.run(), trainer
     finally:
@@ -71,7 +71,7 @@ def test_resume_continues_counters_optimizer_and_schedule(tiny):
     alpha = trainer.model.alpha.item()
     longer = cfg.model_copy(update={"budget": cfg.budget.model_copy(update={"env_steps": 400})})
     run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=True)
-    resumed = SingleProcessTrainer(longer, run_dir, resume=True)
+    resumed = SingleProcessTrainer(longer, run_dir)
     assert resumed.owner.version == first.updates
     assert resumed.actor.env_steps == first.env_steps
     assert resumed.model.alpha.item() == pytest.approx(alpha)

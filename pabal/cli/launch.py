@@ -116,7 +116,7 @@ def _train(cfg: TrainConfig, resume: bool) -> int:
 
     run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=resume)
     run_dir.save_config(cfg)
-    trainer = SingleProcessTrainer(cfg, run_dir, resume=resume)
+    trainer = SingleProcessTrainer(cfg, run_dir)
     try:
         summary = trainer.run()
     finally:

@@ -109,14 +109,6 @@ class EvaluatorRole:
     def rejected(self) -> int:
         return self.copy.rejected
 
-    def evaluate(self) -> EvalMessage:
-        """Evaluate the newest weights received on the validation scenes seed, seed + 1, ..."""
-        self.update()
-        evaluation = Evaluation(self.version)
-        while (message := self.play(evaluation)) is None:
-            pass
-        return message
-
     def play(self, evaluation: Evaluation) -> EvalMessage | None:
         """Play the evaluation's next episode (a process heartbeats between them); after the
         last, publish the result and return it."""

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Callable
 
 import numpy as np
@@ -13,6 +12,7 @@ from pabal.algo.dsac import DSACModel, compute_gradients
 from pabal.algo.flat import wire_tensor
 from pabal.messages import Batch, BatchReply, BatchRequest, Gradients, WeightsMessage
 from pabal.roles.rounds import RoundPlan
+from pabal.runtime.clock import WALL_CLOCK, Clock
 from pabal.transport.base import Channel, Subscription, Transport
 
 # How long a learner waits for newer weights before computing on the ones it has again.
@@ -40,9 +40,11 @@ class LearnerRole:
         gradients_per_version: int = 1,
         plan: RoundPlan | None = None,
         shares_model: bool = False,
+        clock: Clock = WALL_CLOCK,
     ) -> None:
         self.index = index
         self.model = model
+        self.clock = clock
         self.transport = transport
         self.num_buffers = num_buffers
         self.batch_size = batch_size
@@ -124,7 +126,7 @@ class LearnerRole:
         done_on, count = self._on_version
         self._on_version = (weights, count + 1 if done_on == weights else 1)
         self._next_round = (self.model.incarnation, round_ + 1)
-        self._last_gradient_at = time.monotonic()
+        self._last_gradient_at = self.clock()
         self.steps += 1
 
     def _fetch(self) -> Batch[np.ndarray] | None:
@@ -151,7 +153,7 @@ class LearnerRole:
     def _pace_expired(self) -> bool:
         """No newer weights for a while: the owner may have dropped our gradients, so go on
         rather than wait for a version that will not come."""
-        return time.monotonic() - self._last_gradient_at > PACE_TIMEOUT_S
+        return self.clock() - self._last_gradient_at > PACE_TIMEOUT_S
 
     def _fits(self, batch: Batch[np.ndarray]) -> bool:
         n, obs_dim = self.batch_size, self.model.policy.net[0].in_features

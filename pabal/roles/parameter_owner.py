@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from typing import Any, Literal
 
 import numpy as np
@@ -11,6 +10,7 @@ from pabal.algo.dsac import DSACModel, DSACOptimizer, average_gradients
 from pabal.algo.flat import wire_tensor
 from pabal.messages import Gradients, WeightsMessage
 from pabal.roles.rounds import RoundPlan
+from pabal.runtime.clock import WALL_CLOCK, Clock
 from pabal.transport.base import Channel, Subscription, Transport
 
 # Larger entries would overflow Adam's float32 second moment (g^2 > 3.4e38) and kill those
@@ -44,8 +44,10 @@ class ParameterOwnerRole:
         max_staleness: int = 0,
         publish_interval: int = 1,
         policy_interval_s: float = 0.0,
+        clock: Clock = WALL_CLOCK,
     ) -> None:
         self.model = model
+        self.clock = clock
         self.optimizer = optimizer
         self.transport = transport
         self.combine = combine
@@ -76,7 +78,7 @@ class ParameterOwnerRole:
         messages = self._inbox.drain()
         for msg in messages:
             self.apply(msg)
-        if self._rounds and time.monotonic() - self._round_clock() > ROUND_TIMEOUT_S:
+        if self._rounds and self.clock() - self._round_clock() > ROUND_TIMEOUT_S:
             self.partial_rounds += 1
             if self.version in self._rounds:
                 self._close_round(self.version)
@@ -104,7 +106,7 @@ class ParameterOwnerRole:
         if shares and _has_policy(msg) != _has_policy(next(iter(shares.values()))):
             self.rejected += 1  # learners disagree on the policy delay: not one update
             return False
-        self._first_share_at.setdefault(msg.round, time.monotonic())
+        self._first_share_at.setdefault(msg.round, self.clock())
         shares[msg.learner] = msg  # a learner's repeat for the round replaces its share
         self._close_complete_rounds()
         return True
@@ -121,13 +123,13 @@ class ParameterOwnerRole:
     def _close_round(self, round_: int) -> None:
         del self._first_share_at[round_]
         self._update(list(self._rounds.pop(round_).values()))
-        self._current_since = time.monotonic()
+        self._current_since = self.clock()
 
     def _skip_round(self) -> None:
         """No share of the current round came while later rounds' did (its whole group is gone):
         publish the same weights as the next version, so the other groups go on."""
         self.model.version += 1
-        self._current_since = time.monotonic()
+        self._current_since = self.clock()
         self.publish()
 
     def _update(self, messages: list[Gradients[np.ndarray]]) -> None:
@@ -171,14 +173,14 @@ class ParameterOwnerRole:
         weights = self.get_variables(DSACModel.GROUPS) if wanted else None
         for group in wanted:
             self.transport.publish(Channel.WEIGHTS, weights, group)
-        if groups is None or time.monotonic() - self._policy_sent_at >= self.policy_interval_s:
+        if groups is None or self.clock() - self._policy_sent_at >= self.policy_interval_s:
             self.publish_policy()
 
     def publish_policy(self) -> None:
         """Send the current policy to the actors and the evaluator now."""
         if self.transport.wanted(Channel.POLICY):
             self.transport.publish(Channel.POLICY, self.get_variables(("policy",)))
-            self._policy_sent_at = time.monotonic()
+            self._policy_sent_at = self.clock()
 
     def get_variables(self, groups: tuple[str, ...]) -> WeightsMessage:
         """A copy of the requested weight groups at the current version."""

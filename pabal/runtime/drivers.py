@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import torch
 
@@ -16,8 +16,9 @@ from pabal import builder, metrics
 from pabal.algo.dsac import DSACModel
 from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
 from pabal.config import TrainConfig
-from pabal.messages import FlowMessage
+from pabal.messages import EvalMessage, FlowMessage
 from pabal.roles.evaluator import Evaluation
+from pabal.runtime.clock import WALL_CLOCK, Clock
 from pabal.transport.base import Channel, Subscription, Transport
 
 # Weights are broadcast again after this long without an update.
@@ -30,18 +31,36 @@ FLOW_INTERVAL_S = 0.5
 
 
 class Driver(Protocol):
-    def step(self) -> bool: ...
+    """One role in its process: stepped by the process's loop, reporting counters for its
+    heartbeat, its state kept in the parameter owner's checkpoint when the owner's process
+    hosts it (all of them in single mode)."""
+
+    def step(self) -> bool:
+        """Do one unit of work; False when there was none (the loop may then sleep)."""
 
     def counters(self) -> dict[str, float]: ...
 
-    def finish(self) -> None: ...
+    def save(self) -> dict[str, Any]:
+        """What a resumed run needs beyond the owner's state (RNG states, counters)."""
+
+    def restore(self, state: dict[str, Any]) -> None: ...
+
+    def finish(self, final: bool) -> None:
+        """Leave cleanly; `final`: the run reached its budget (as opposed to being stopped)."""
 
 
 class ActorDriver:
     """An env and a policy copy, sending each buffer at most its share of that buffer's insert
     credit (`FlowMessage`) until the buffer speaks again."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: Transport, restarted: bool = False):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        index: int,
+        transport: Transport,
+        restarted: bool = False,
+        clock: Clock = WALL_CLOCK,
+    ):
         env = builder.make_env(cfg.env)
         self.role = builder.build_actor(cfg, index, env, transport, cfg.topology.buffers)
         if restarted:  # a restarted actor acts on the policy at once
@@ -102,7 +121,22 @@ class ActorDriver:
             "env_failures": r.env_failures,
         }
 
-    def finish(self) -> None:
+    def save(self) -> dict[str, Any]:
+        r = self.role
+        return {
+            "env_steps": r.env_steps,
+            "episodes": r.episodes,
+            "rng": r.rng.bit_generator.state,
+            "generator": r.generator.get_state(),
+        }
+
+    def restore(self, state: dict[str, Any]) -> None:
+        r = self.role
+        r.env_steps, r.episodes = int(state["env_steps"]), int(state["episodes"])
+        r.rng.bit_generator.state = state["rng"]
+        r.generator.set_state(state["generator"])
+
+    def finish(self, final: bool) -> None:
         self.role.flush()
         self.role.env.close()
 
@@ -110,13 +144,16 @@ class ActorDriver:
 class BufferDriver:
     """A replay shard; the worker loop's `pump` answers the learners' batch requests."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: Transport):
+    def __init__(
+        self, cfg: TrainConfig, index: int, transport: Transport, clock: Clock = WALL_CLOCK
+    ):
         env = builder.make_env(cfg.env)
         t = cfg.topology
         self.role = builder.build_buffer(cfg, index, env, transport, t.buffers, t.actors)
         env.close()
         self.index = index
         self.transport = transport
+        self.clock = clock
         self._said: tuple[int, float] | None = None  # (credit, when) last published
         # A new message is worth sending once every actor could send another chunk.
         self._regrant = cfg.topology.actors * cfg.actor.chunk_size
@@ -129,7 +166,7 @@ class BufferDriver:
     def _publish_flow(self) -> None:
         """Tell actors how much to send: at once when the credit runs out or has grown by a
         chunk per actor since the last message, and every FLOW_INTERVAL_S in any case."""
-        credit, now = self.role.insert_credit(), time.monotonic()
+        credit, now = self.role.insert_credit(), self.clock()
         said = self._said
         if (
             said is None
@@ -152,7 +189,14 @@ class BufferDriver:
             "accepting": float(r.insert_credit() > 0),
         }
 
-    def finish(self) -> None:
+    def save(self) -> dict[str, Any]:
+        """The sampling RNG; the transitions are not kept: the buffer refills to min_fill."""
+        return {"rng": self.role.rng.bit_generator.state}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.role.rng.bit_generator.state = state["rng"]
+
+    def finish(self, final: bool) -> None:
         return None
 
 
@@ -166,6 +210,7 @@ class LearnerDriver:
         index: int,
         transport: Transport,
         owner_model: DSACModel | None = None,
+        clock: Clock = WALL_CLOCK,
     ):
         if owner_model is None:
             env = builder.make_env(cfg.env)
@@ -181,6 +226,7 @@ class LearnerDriver:
             t.buffers,
             t.learners,
             shares_model=owner_model is not None,
+            clock=clock,
         )
 
     def step(self) -> bool:
@@ -197,41 +243,63 @@ class LearnerDriver:
             "rejected": r.rejected,
         }
 
-    def finish(self) -> None:
+    def save(self) -> dict[str, Any]:
+        return {"generator": self.role.generator.get_state(), "steps": self.role.steps}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.role.generator.set_state(state["generator"])
+        self.role.steps = int(state["steps"])
+
+    def finish(self, final: bool) -> None:
         return None
 
 
 class OwnerDriver:
-    """Applies gradients, broadcasts weights, and checkpoints (resuming from the last one)."""
+    """Applies gradients, broadcasts weights, and checkpoints (resuming from the last one),
+    with the state of every role its process hosts (`adopt`)."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: Transport):
+    def __init__(
+        self, cfg: TrainConfig, index: int, transport: Transport, clock: Clock = WALL_CLOCK
+    ):
         self.cfg = cfg
+        self.clock = clock
         env = builder.make_env(cfg.env)
         device = builder.resolve_device(cfg.run.device)
         self.model = builder.build_model(cfg, env, device)
         env.close()
-        self.role = builder.build_owner(cfg, self.model, transport, cfg.topology.learners)
+        self.role = builder.build_owner(cfg, self.model, transport, cfg.topology.learners, clock)
         self.role.policy_interval_s = POLICY_INTERVAL_S
         # Each life of the owner gets a larger incarnation than the last (see WeightsMessage).
         self.model.incarnation = time.time_ns() // 1000
         self.directory = Path(cfg.run.dir) / cfg.run.name / "checkpoints"
         self.checkpoint_errors = 0
-        self.resumed_from = self._restore()
+        self.last_checkpoint_error: str | None = None
+        self.peers: dict[str, Driver] = {}  # the other roles of this process, by role name
+        self._loaded = self._restore()
+        self.resumed_from = self.role.version
         self._last_checkpoint = self.role.version
         self._published_version = self.role.version
-        self._published_at = time.monotonic()
+        self._published_at = clock()
         self._last_point = self.role.version // cfg.eval.interval_updates
         self._final_sent = False
         self.role.publish()
 
-    def _restore(self) -> int:
+    def _restore(self) -> dict[str, Any]:
         try:
             state = load_latest(self.directory)
         except CheckpointError:
-            return 0
+            return {}
         self.role.restore(state["owner"])
         print(f"owner: resumed from checkpoint at version {self.role.version}", flush=True)
-        return self.role.version
+        return state
+
+    def adopt(self, peers: dict[str, Driver]) -> None:
+        """Keep `peers`' state in every checkpoint; a resumed run restores theirs too."""
+        self.peers = peers
+        for name, driver in peers.items():
+            if name in self._loaded:
+                driver.restore(self._loaded[name])
+        self._loaded = {}
 
     def step(self) -> bool:
         did = self.role.step()
@@ -255,7 +323,7 @@ class OwnerDriver:
     def _republish_when_quiet(self) -> None:
         """With no updates for a while (no learner yet, or all restarting), repeat the weights
         so that a newly started learner or actor is not left waiting for the next update."""
-        now = time.monotonic()
+        now = self.clock()
         if self.role.version != self._published_version:
             self._published_version, self._published_at = self.role.version, now
         elif now - self._published_at > REPUBLISH_S:
@@ -264,13 +332,16 @@ class OwnerDriver:
 
     def checkpoint(self) -> None:
         """Write a checkpoint; a failure (full disk) is reported and training goes on."""
-        state = {"owner": self.role.save()}
+        state = {"owner": self.role.save(), **{n: d.save() for n, d in self.peers.items()}}
         self._last_checkpoint = self.role.version
         try:
             save_checkpoint(self.directory, self.role.version, state, self.cfg.run.keep_checkpoints)
         except CheckpointError as exc:
             self.checkpoint_errors += 1
+            self.last_checkpoint_error = str(exc)
             print(f"owner: error: {exc}", flush=True)
+            return
+        self.last_checkpoint_error = None
 
     def counters(self) -> dict[str, float]:
         r = self.role
@@ -288,7 +359,13 @@ class OwnerDriver:
             values[metrics.learning_rate(g)] = opt.param_groups[0]["lr"]
         return values
 
-    def finish(self) -> None:
+    def save(self) -> dict[str, Any]:
+        return self.role.save()
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.role.restore(state)
+
+    def finish(self, final: bool) -> None:
         self.checkpoint()
 
 
@@ -296,12 +373,15 @@ class EvaluatorDriver:
     """Evaluates the newest policy each time the owner's version crosses the interval, one
     episode per step (so that the process keeps heartbeating through a long evaluation)."""
 
-    def __init__(self, cfg: TrainConfig, index: int, transport: Transport):
+    def __init__(
+        self, cfg: TrainConfig, index: int, transport: Transport, clock: Clock = WALL_CLOCK
+    ):
         self.cfg = cfg
         self.env = builder.make_env(cfg.env, for_eval=True)
         self.role = builder.build_evaluator(cfg, self.env, transport)
         self._done: int | None = None  # the last interval evaluated (or current at start)
         self._running: Evaluation | None = None
+        self.results: list[EvalMessage] = []  # every evaluation's (a resumed run's: scores)
 
     def step(self) -> bool:
         if self._running is None:
@@ -309,9 +389,15 @@ class EvaluatorDriver:
             if not self._point_crossed():
                 return False
             self._running = Evaluation(self.role.version)
-        if self.role.play(self._running) is not None:
-            self._running = None
+        self._play()
         return True
+
+    def _play(self) -> None:
+        assert self._running is not None
+        result = self.role.play(self._running)
+        if result is not None:
+            self.results.append(result)
+            self._running = None
 
     def _point_crossed(self) -> bool:
         if self.role.version < 0:
@@ -328,14 +414,36 @@ class EvaluatorDriver:
         r = self.role
         return {"weight_version": r.version, "evaluations": r.evaluations, "rejected": r.rejected}
 
-    def finish(self) -> None:
+    def save(self) -> dict[str, Any]:
+        scored = [(e.version, e.score) for e in self.results]
+        return {"evaluations": self.role.evaluations, "scored": scored}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.role.evaluations = int(state["evaluations"])
+        scored = state.get("scored", ())
+        self.results = [EvalMessage(int(v), (), float(s)) for v, s in scored]
+
+    def finish(self, final: bool) -> None:
         """Complete the evaluation under way, then score a policy that crossed an evaluation
-        point (the budget's, typically) before the stop came: the last one is not lost."""
+        point before the stop came: the last one is not lost. At the budget (`final`), score
+        the newest policy if no evaluation has."""
         while self._running is not None:
-            self.step()
+            self._play()
         while self.step() and self._running is not None:
             pass
+        if final and self._newest_unscored():
+            self._running = Evaluation(self.role.version)
+            while self._running is not None:
+                self._play()
         self.env.close()
+
+    def _newest_unscored(self) -> bool:
+        """Whether the newest policy is one no evaluation has scored, nor one at or past the
+        budget (a cluster's owner runs on a little past it until it is stopped)."""
+        self.role.update()
+        held = self.role.version
+        last = self.results[-1].version if self.results else -1
+        return held >= 0 and last < min(held, self.cfg.budget.updates)
 
 
 DRIVERS: dict[str, type] = {
@@ -347,24 +455,39 @@ DRIVERS: dict[str, type] = {
 }
 
 
-def make_driver(cfg: TrainConfig, role: str, index: int, transport: Transport, restarts: int):
+def make_driver(
+    cfg: TrainConfig,
+    role: str,
+    index: int,
+    transport: Transport,
+    restarts: int,
+    clock: Clock = WALL_CLOCK,
+) -> Driver:
     torch.set_num_threads(cfg.run.threads)
     if role == "actor":  # the one role whose start depends on its past lives
-        return ActorDriver(cfg, index, transport, restarted=restarts > 0)
-    return DRIVERS[role](cfg, index, transport)
+        return ActorDriver(cfg, index, transport, restarted=restarts > 0, clock=clock)
+    return DRIVERS[role](cfg, index, transport, clock=clock)
 
 
 def host(
-    cfg: TrainConfig, procs: list[tuple[str, int]], transport: Transport, restarts: int
+    cfg: TrainConfig,
+    procs: list[tuple[str, int]],
+    transport: Transport,
+    restarts: int,
+    clock: Clock = WALL_CLOCK,
 ) -> list[Driver]:
     """The drivers of one process (`pabal.config.processes`), in the order they step: a learner
-    beside the parameter owner computes on the owner's model."""
+    beside the parameter owner computes on the owner's model, and the owner's checkpoints keep
+    the state of every role beside it."""
     drivers: list[Driver] = []
     owner: OwnerDriver | None = None
     for role, index in procs:
         if role == "learner" and owner is not None:
-            drivers.append(LearnerDriver(cfg, index, transport, owner_model=owner.model))
+            learner = LearnerDriver(cfg, index, transport, owner_model=owner.model, clock=clock)
+            drivers.append(learner)
             continue
-        drivers.append(make_driver(cfg, role, index, transport, restarts))
+        drivers.append(make_driver(cfg, role, index, transport, restarts, clock))
         owner = drivers[-1] if role == "owner" else owner
+    if owner is not None:
+        owner.adopt({r: d for (r, _), d in zip(procs, drivers, strict=True) if d is not owner})
     return drivers

@@ -15,13 +15,12 @@ from pathlib import Path
 
 import zenoh
 
-from pabal import metrics
 from pabal.config import ConfigError, TrainConfig, placement, processes
-from pabal.messages import Control, EpisodeMessage, EvalMessage, Heartbeat
+from pabal.messages import FINISH, STOP, Control, Heartbeat
 from pabal.progress import TrainingProgress
-from pabal.roles.evaluator import record_evaluation
 from pabal.rundir import RunDir
 from pabal.runtime.liveness import Liveness
+from pabal.runtime.recorder import Recorder
 from pabal.runtime.signals import StopRequest
 from pabal.runtime.supervisor import CannotRun, Supervisor, python_module
 from pabal.runtime.worker import client_transport
@@ -82,62 +81,6 @@ def process_name(procs: list[tuple[str, int]]) -> str:
     return f"{procs[0][0]}:{procs[0][1]}"
 
 
-class Recorder:
-    """On the leader: turns the run's telemetry into metrics.csv rows and budget decisions."""
-
-    def __init__(self, cfg: TrainConfig, run_dir: RunDir, transport) -> None:
-        self.cfg = cfg
-        self.run_dir = run_dir
-        self.episodes: Subscription[EpisodeMessage] = transport.subscribe(Channel.EPISODES)
-        self.evals: Subscription[EvalMessage] = transport.subscribe(Channel.EVAL)
-        self._actor_base: dict[int, float] = {}
-        self._actor_last: dict[int, float] = {}
-        self.updates = 0
-        self.recent_returns: list[float] = []
-        self.last_eval: float | None = None
-        self._last_logged = 0
-
-    @property
-    def env_steps(self) -> int:
-        return int(sum(self._actor_base.get(i, 0) + v for i, v in self._actor_last.items()))
-
-    def poll(self, beats: list[Heartbeat]) -> None:
-        for hb in beats:
-            if hb.role == "actor":
-                self._count_actor(hb.index, hb.counters.get("env_steps", 0.0))
-            elif hb.role == "owner":
-                self.updates = int(hb.counters.get("updates", self.updates))
-                self._log_owner(hb)
-        for ep in self.episodes.drain():
-            self.recent_returns = ([*self.recent_returns, ep.episode_return])[-20:]
-            values = {metrics.EPISODE_RETURN: ep.episode_return, metrics.EPISODE_LENGTH: ep.length}
-            self.run_dir.write_metrics(self.env_steps, self.updates, values)
-        for ev in self.evals.drain():
-            self.last_eval = ev.score
-            record_evaluation(self.run_dir, self.env_steps, ev, self.cfg.eval.best_of)
-
-    def _count_actor(self, index: int, steps: float) -> None:
-        """Sum env steps across actor restarts (a restarted actor counts from zero again)."""
-        last = self._actor_last.get(index, 0.0)
-        if steps < last:
-            self._actor_base[index] = self._actor_base.get(index, 0.0) + last
-        self._actor_last[index] = steps
-
-    def _log_owner(self, hb: Heartbeat) -> None:
-        interval = self.cfg.run.log_interval_updates
-        if self.updates // interval > self._last_logged // interval:
-            self._last_logged = self.updates
-            values = {k: v for k, v in hb.counters.items() if "/" in k}
-            values[metrics.STALE_DROPPED] = hb.counters.get("stale_dropped", 0.0)
-            self.run_dir.write_metrics(self.env_steps, self.updates, values)
-
-    def budget_reached(self) -> bool:
-        b = self.cfg.budget
-        return self.updates >= b.updates or (
-            b.env_steps is not None and self.env_steps >= b.env_steps
-        )
-
-
 class Launcher:
     """One node's launcher."""
 
@@ -150,6 +93,7 @@ class Launcher:
         c = cfg.cluster
         self.supervisor = Supervisor(c.max_restarts, c.restart_backoff_s, c.fork_workers)
         self._stop: StopRequest | None = None
+        self._budget_reached = False
 
     def _add_processes(self) -> None:
         logs = self.run_dir.root / "logs"
@@ -189,11 +133,12 @@ class Launcher:
                 code = self._loop(transport, control, recorder, progress)
         finally:
             if self.leader:
+                stop = Control(FINISH if code == EXIT_OK and self._budget_reached else STOP)
                 for _ in range(3):
-                    transport.publish(Channel.CONTROL, Control("stop"))
+                    transport.publish(Channel.CONTROL, stop)
             self.supervisor.stop_all(self.cfg.cluster.shutdown_timeout_s, later=STOP_LATER)
             if recorder is not None:
-                recorder.poll(self._heartbeats.drain())
+                _record(recorder, self._heartbeats.drain())
             transport.close()
             self.run_dir.event("node_stopped", node=self.node)
         return code
@@ -211,10 +156,10 @@ class Launcher:
                 self.run_dir.event("cannot_run", reason=str(exc))
                 print(f"pabal-launch: error: {exc}")
                 return EXIT_FAILED
-            if any(c.command == "stop" for c in control.drain()) and not self.leader:
+            if any(c.ends_run for c in control.drain()) and not self.leader:
                 return EXIT_OK
             if recorder is not None:
-                recorder.poll(beats)
+                _record(recorder, beats)
                 progress.update(
                     recorder.env_steps,
                     recorder.updates,
@@ -222,6 +167,7 @@ class Launcher:
                     recorder.last_eval,
                 )
                 if recorder.budget_reached():
+                    self._budget_reached = True
                     self.run_dir.event("budget_reached", updates=recorder.updates)
                     return EXIT_OK
             time.sleep(POLL_S)
@@ -231,3 +177,9 @@ class Launcher:
     def interrupted(self) -> bool:
         """Stopped by Ctrl-C (SIGINT), as opposed to SIGTERM or the budget."""
         return self._stop is not None and self._stop.signum == signal.SIGINT
+
+
+def _record(recorder: Recorder, beats: list[Heartbeat]) -> None:
+    for hb in beats:
+        recorder.observe(hb.role, hb.index, hb.counters)
+    recorder.poll()

@@ -5,12 +5,22 @@ from __future__ import annotations
 import os
 import socket
 import time
+from typing import Any, Protocol
 
 from pabal.messages import Heartbeat
 from pabal.transport import keys
 from pabal.transport.base import Channel
-from pabal.transport.hosted import HostedTransport
-from pabal.transport.zenoh_transport import ZenohTransport
+
+
+class KeyedTransport(Protocol):
+    """A transport that publishes on explicit keys under a run's prefix (Zenoh's, or a
+    process's `HostedTransport` around it): heartbeats go to a key per role and index."""
+
+    run: str
+
+    def publish_key(self, key_expr: str, channel: Channel, message: Any) -> None: ...
+
+    def counters(self) -> dict[str, int]: ...
 
 HEARTBEAT_INTERVAL_S = 1.0
 
@@ -20,7 +30,7 @@ class Heartbeater:
 
     def __init__(
         self,
-        transport: ZenohTransport | HostedTransport,
+        transport: KeyedTransport,
         role: str,
         index: int,
         restarts: int,

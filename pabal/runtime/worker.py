@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from pabal.config import ROLES, ConfigError, TrainConfig, load_config
-from pabal.messages import Control
+from pabal.messages import FINISH, Control
 from pabal.runtime.drivers import host
 from pabal.runtime.signals import StopRequest
 from pabal.runtime.supervisor import BAD_INPUT_EXIT
@@ -59,6 +59,7 @@ def serve(cfg: TrainConfig, procs: list[tuple[str, int]], restarts: int) -> int:
         print(f"pabal worker: error: {exc}", flush=True)
         transport.close()
         return BAD_INPUT_EXIT
+    final = False  # stopped at the budget, as opposed to interrupted
     try:
         while not stop:
             did = False
@@ -66,7 +67,8 @@ def serve(cfg: TrainConfig, procs: list[tuple[str, int]], restarts: int) -> int:
                 did = driver.step() or did
             transport.pump()
             commands = control.drain()
-            if any(c.command == "stop" for c in commands):
+            if any(c.ends_run for c in commands):
+                final = any(c.command == FINISH for c in commands)
                 break
             if os.getppid() != launcher:  # the launcher died without stopping us
                 print(f"{name}: launcher gone; stopping", flush=True)
@@ -78,7 +80,7 @@ def serve(cfg: TrainConfig, procs: list[tuple[str, int]], restarts: int) -> int:
         for heart, driver in zip(hearts, drivers, strict=True):
             heart.beat(driver.counters(), state="stopping")
         for heart, driver in zip(hearts, drivers, strict=True):
-            driver.finish()
+            driver.finish(final)
             heart.beat(driver.counters(), state="stopped")
     finally:
         transport.close()

@@ -512,7 +512,7 @@ def probe(endpoint: str, seconds: float, certs: Path | None = None) -> None:
         while time.monotonic() - started < seconds:
             # Stop first and beats last, so that a chunk counts as delivered only when it
             # arrived after the buffer was running and before the stop (never the reverse).
-            stopped = stopped or any(c.command == "stop" for c in control_sub.drain())
+            stopped = stopped or any(c.ends_run for c in control_sub.drain())
             listening = (listening or _running(beats, "buffer:0")) and not stopped
             for chunk in chunks_sub.drain():
                 sent[str(chunk.actor)] += len(chunk)

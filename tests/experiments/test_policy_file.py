@@ -59,7 +59,7 @@ def test_export_from_a_run_directory(tiny, tmp_path, capsys):
     cfg = tiny()
     run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=False)
     run_dir.save_config(cfg)
-    trainer = SingleProcessTrainer(cfg, run_dir, resume=False)
+    trainer = SingleProcessTrainer(cfg, run_dir)
     summary = trainer.run()
     trainer.close()
     out = tmp_path / "policy.pt"
@@ -110,7 +110,7 @@ def test_export_best_takes_the_validation_best(tiny, tmp_path, capsys):
     cfg = tiny(eval={"interval_updates": 40})
     run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=False)
     run_dir.save_config(cfg)
-    trainer = SingleProcessTrainer(cfg, run_dir, resume=False)
+    trainer = SingleProcessTrainer(cfg, run_dir)
     summary = trainer.run()
     trainer.close()
     scores = [e.score for e in summary.evaluations]

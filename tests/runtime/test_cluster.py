@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import os
 import signal
 import subprocess
@@ -14,6 +15,7 @@ import torch
 import yaml
 
 from pabal.checkpoint import load_latest
+from pabal.cli.launch import main as launch_main
 from pabal.messages import Heartbeat
 from pabal.testing.configs import tiny_cluster
 from pabal.testing.ports import free_port
@@ -76,6 +78,23 @@ def test_cluster_trains_to_budget_and_checkpoints(tmp_path):
     for name in ("owner-0", "actor-0", "buffer-0", "evaluator-0", "router"):
         assert (root / "logs" / f"{name}.log").exists()
     assert not (root / "logs" / "learner-0.log").exists()  # it runs in the owner's process
+    assert metric_names(root) == metric_names(single_run(path, tmp_path / "runs"))
+
+
+def single_run(cluster_path: Path, runs: Path) -> Path:
+    """The same config trained in single mode, as run `s`."""
+    data = yaml.safe_load(cluster_path.read_text())
+    data.pop("cluster")
+    single = {**data, "mode": "single", "run": {**data["run"], "name": "s"}}
+    path = cluster_path.with_name("single.yaml")
+    path.write_text(yaml.safe_dump(single))
+    assert launch_main([str(path)]) == 0
+    return runs / "s"
+
+
+def metric_names(root: Path) -> set[str]:
+    with open(root / "metrics.csv") as f:
+        return {row["name"] for row in csv.DictReader(f)}
 
 
 def test_killed_actor_is_restarted_and_run_completes(tmp_path):

@@ -96,12 +96,11 @@ def test_actors_whose_shares_are_below_a_chunk_still_fill_the_buffers(tiny):
     assert sum(b.role.replay.inserted for b in bufs) >= cfg.buffer.min_fill
 
 
-def test_a_buffer_repeats_its_credit_for_actors_that_start_late(tiny, monkeypatch):
+def test_a_buffer_repeats_its_credit_for_actors_that_start_late(tiny):
     cfg = flow_config(tiny)
     transport = InProcTransport()
-    buffer = BufferDriver(cfg, 0, transport)
     clock = [0.0]
-    monkeypatch.setattr(drivers.time, "monotonic", lambda: clock[0])
+    buffer = BufferDriver(cfg, 0, transport, clock=lambda: clock[0])
     buffer.step()
     late = ActorDriver(cfg, 0, transport)
     buffer.step()  # no change, not yet due: nothing sent
