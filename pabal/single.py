@@ -115,6 +115,7 @@ class SingleProcessTrainer:
     def _finish(self, final: bool) -> str | None:
         """Every driver leaves as a cluster process's would, the owner last (its final
         checkpoint then holds the others' final state); returns a final checkpoint's error."""
+        self.owner.publish_policy()  # the newest version, for the evaluator's final score
         for driver in (d for d in self.drivers if d is not self._owner):
             driver.finish(final)
         self._owner.finish(final)
