@@ -307,14 +307,53 @@ def _router_config():
     return zenoh.Config.from_json5((DEPLOY / "zenoh-router.json5").read_text())
 
 
+def _resolved(settings: dict) -> dict:
+    """A Zenoh config with every default filled in, as plain data."""
+    import zenoh
+
+    return json.loads(str(zenoh.Config.from_json5(json.dumps(settings))))
+
+
 def test_router_config_is_what_the_launcher_starts() -> None:
+    from pabal.config import ClusterConfig
+    from pabal.runtime.router import router_settings
     from pabal.transport.zenoh_transport import session_config
 
     conf = _router_config()
     listen = json.loads(conf.get_json("listen/endpoints"))
     assert listen == ["tcp/0.0.0.0:7447"]
     # The whole resolved config, every default included, equals the leader's router's.
-    assert json.loads(str(conf)) == json.loads(str(session_config("router", listen=listen)))
+    leaders = router_settings(ClusterConfig(listen=listen))
+    assert json.loads(str(conf)) == _resolved(leaders)
+    assert _resolved(leaders) == json.loads(str(session_config("router", listen=listen)))
+
+
+def test_the_printed_router_config_carries_tls_and_per_role_access_control(tmp_path, capsys):
+    """`--print-config` is the config the leader's router runs with: with per-role
+    certificates, mutual TLS and a deny-by-default access control derived from the channels."""
+    from pabal.config import dump_config, validate_config
+    from pabal.runtime.router import main as router_main
+    from pabal.transport.acl import access_control
+
+    tls = {
+        "ca": "/etc/pabal/ca.pem",
+        "cert": "/etc/pabal/{role}.pem",
+        "key": "/etc/pabal/{role}.key",
+    }
+    cfg = validate_config(
+        {"mode": "cluster", "cluster": {"listen": ["tls/0.0.0.0:7447"], "tls": tls}}
+    )
+    path = tmp_path / "cluster.yaml"
+    path.write_text(dump_config(cfg))
+    assert router_main(["--config", str(path), "--print-config"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    resolved = _resolved(printed)
+    assert resolved["access_control"]["enabled"] is True
+    assert resolved["access_control"]["default_permission"] == "deny"
+    assert printed["access_control"] == access_control()
+    link = resolved["transport"]["link"]["tls"]
+    assert link["enable_mtls"] is True and link["listen_certificate"] == "/etc/pabal/router.pem"
+    assert resolved["listen"]["endpoints"] == ["tls/0.0.0.0:7447"]
 
 
 @pytest.mark.zenoh
