@@ -28,6 +28,13 @@ def outcome_rate(outcome: str) -> str:
     return f"eval/{outcome}_rate"
 
 
+def rate_outcome(name: str) -> str | None:
+    """The outcome whose `outcome_rate` `name` is, or None for any other metric."""
+    if name.startswith("eval/") and name.endswith("_rate"):
+        return name.removeprefix("eval/").removesuffix("_rate")
+    return None
+
+
 def learning_rate(group: str) -> str:
     """The owner's current learning rate of a parameter group (policy, critic, log_alpha)."""
     return f"owner/lr_{group}"

@@ -218,10 +218,11 @@ def final_outcome_rates(rows: Sequence[Row], final: EvalPoint | None) -> dict[st
     no row there, and an older evaluation's value for it would be stale."""
     if final is None:
         return {}
+    at = (final.updates, final.env_steps)
     return {
-        _outcome(r.name): r.value
+        outcome: r.value
         for r in rows
-        if _is_outcome_rate(r.name) and (r.updates, r.env_steps) == (final.updates, final.env_steps)
+        if (outcome := metrics.rate_outcome(r.name)) and (r.updates, r.env_steps) == at
     }
 
 
@@ -230,15 +231,6 @@ def _is_loss(name: str) -> bool:
     if kind == "gaps":
         return channel not in SUPERSEDED
     return kind in ("dropped", "rejected", "send_failed") or name == metrics.STALE_DROPPED
-
-
-def _is_outcome_rate(name: str) -> bool:
-    """`eval/success_rate` and the like (see `pabal.monitor.state.outcome_metrics`)."""
-    return name.startswith("eval/") and name.endswith("_rate")
-
-
-def _outcome(name: str) -> str:
-    return name.removeprefix("eval/").removesuffix("_rate")
 
 
 def summarize(run_dir: Path) -> RunSummary:
@@ -516,7 +508,7 @@ def _plot_eval(plt: Any, rows: Sequence[Row]) -> Any:
 def _plot_outcomes(plt: Any, rows: Sequence[Row], target: float | None = None) -> Any:
     """The evaluation's outcome rates against updates and against wall clock, with the target
     success rate when one is set."""
-    names = sorted({r.name for r in rows if _is_outcome_rate(r.name)})
+    names = sorted({r.name for r in rows if metrics.rate_outcome(r.name)})
     if not names:
         return None
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
@@ -528,7 +520,7 @@ def _plot_outcomes(plt: Any, rows: Sequence[Row], target: float | None = None) -
         for name in names:
             points = _by_name(rows, name)
             ax.plot([x(r) for r in points], [100 * r.value for r in points], marker="o", ms=3,
-                    label=_outcome(name))  # fmt: skip
+                    label=metrics.rate_outcome(name))  # fmt: skip
         if target is not None:
             ax.axhline(100 * target, color="grey", linestyle=":", linewidth=1, label="target")
         ax.set(xlabel=xlabel, ylim=(-2, 102))

@@ -22,6 +22,7 @@ class KeyedTransport(Protocol):
 
     def counters(self) -> dict[str, int]: ...
 
+
 HEARTBEAT_INTERVAL_S = 1.0
 
 
