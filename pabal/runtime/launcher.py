@@ -32,7 +32,7 @@ POLL_S = 0.1
 # evaluation point and the owner writes its final checkpoint while the router still carries the
 # evaluation to the launcher.
 STOP_LATER = (("evaluator:0", "owner:0"), ("router",))
-EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 def describe_plan(cfg: TrainConfig, config_path: Path) -> str:
@@ -155,7 +155,7 @@ class Launcher:
             except CannotRun as exc:
                 self.run_dir.event("cannot_run", reason=str(exc))
                 print(f"pabal-launch: error: {exc}")
-                return EXIT_FAILED
+                return EXIT_BAD_INPUT if exc.bad_input else EXIT_FAILED
             if any(c.ends_run for c in control.drain()) and not self.leader:
                 return EXIT_OK
             if recorder is not None:

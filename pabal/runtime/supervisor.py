@@ -50,7 +50,12 @@ BAD_INPUT_EXIT = 2
 
 
 class CannotRun(Exception):
-    """A process kept failing past its restart budget, or exited for bad input."""
+    """A process kept failing past its restart budget, or exited for bad input (`bad_input`:
+    the launcher then exits 2, as for a bad config of its own)."""
+
+    def __init__(self, message: str, bad_input: bool = False) -> None:
+        super().__init__(message)
+        self.bad_input = bad_input
 
 
 class Supervisor:
@@ -127,7 +132,7 @@ class Supervisor:
             if code is None:
                 continue
             if child.restart_at is None and code == BAD_INPUT_EXIT and child.worker:
-                raise CannotRun(f"{child.name} cannot run: {_last_line(child.log)}")
+                raise CannotRun(f"{child.name} cannot run: {_last_line(child.log)}", bad_input=True)
             if child.restart_at is None:
                 child.died_at = now
                 if now - child.started_at >= HEALTHY_S:

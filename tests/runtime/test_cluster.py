@@ -144,6 +144,15 @@ def test_resume_continues_from_checkpoint(tmp_path):
     assert f"resumed from checkpoint at version {done}" in owner_log
 
 
+def test_env_kwargs_the_env_rejects_stop_the_cluster_at_once_with_exit_2(tmp_path):
+    path, _ = cluster_file(tmp_path, updates=10)
+    proc = launch(path, "--set", "env.kwargs.foo=1")
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 2, out
+    assert "cannot run: pabal worker: error: env.kwargs: Pendulum-v1 rejects them" in out
+    assert "Traceback" not in out
+
+
 def test_port_in_use_is_a_clear_error(tmp_path):
     import socket
 

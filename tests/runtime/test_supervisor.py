@@ -29,8 +29,9 @@ def test_crash_loop_is_given_up_with_growing_backoff(tmp_path):
     s = Supervisor(max_restarts=3, backoff_s=0.05)
     s.add("x:0", CRASH, tmp_path / "x.log", worker=False)
     s.start_all()
-    with pytest.raises(CannotRun, match="x:0 exited with 3 after 3 restarts in a row"):
+    with pytest.raises(CannotRun, match="x:0 exited with 3 after 3 restarts in a row") as raised:
         poll_until(s, lambda e: False)
+    assert not raised.value.bad_input
     log = (tmp_path / "x.log").read_text()
     assert log.count("--- start") == 4
 
@@ -87,6 +88,7 @@ def test_a_worker_exiting_for_bad_input_stops_the_run_at_once_with_its_error(tmp
     s.start_all()
     with pytest.raises(
         CannotRun, match=r"actor:0 cannot run: pabal worker: error: env\.kwargs: nope"
-    ):
+    ) as raised:
         poll_until(s, lambda e: False)
+    assert raised.value.bad_input  # the launcher exits 2, as for its own bad input
     assert (tmp_path / "a.log").read_text().count("--- start") == 1  # not restarted
