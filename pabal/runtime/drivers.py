@@ -24,7 +24,7 @@ from pabal.transport.base import Channel, Subscription, Transport
 # Weights are broadcast again after this long without an update.
 REPUBLISH_S = 0.5
 # Actors and the evaluator get the policy at most this often: each copy costs every one of them
-# a decode, and a few updates' lag changes nothing an actor does (single mode sends every one).
+# a decode, and a few updates' lag changes nothing an actor does (single mode: every 5 passes).
 POLICY_INTERVAL_S = 0.05
 # A buffer repeats its flow state this often (actors that start late or missed one hear it).
 FLOW_INTERVAL_S = 0.5
