@@ -115,6 +115,9 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         backend: "libsumo" (fast, one per process) or "traci" (a SUMO subprocess per env).
         warmup_time: simulated seconds of traffic before the first episode after a (re)load.
         cache_dir: where compiled networks are kept (default ~/.cache/pabal/net).
+        steer_rate: the front wheels' largest turning rate (rad/s), an actuator limit the
+            paper does not have; the state then ends with the wheel angle applied last, and
+            `world()` says which angles are reachable. None (default): any angle every step.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -137,6 +140,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         backend: str = "libsumo",
         warmup_time: float = 20.0,
         cache_dir: str | os.PathLike[str] | None = None,
+        steer_rate: float | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
@@ -146,6 +150,8 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"reading must be one of {READINGS}, got {reading!r}")
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if steer_rate is not None and not (math.isfinite(steer_rate) and steer_rate > 0.0):
+            raise ValueError(f"steer_rate must be a finite number > 0 (rad/s), got {steer_rate}")
         self.render_mode = render_mode
         self.geometry = geometry or RoadGeometry()
         self.rates = resolve_rates(density, lane_rates, self.geometry.main_lanes)
@@ -162,6 +168,9 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         self.lateral_resolution = lateral_resolution
         self.ego_length, self.ego_width = EGO_TYPE.length, EGO_TYPE.width
         low, high = (TASK_OBS_LOW, TASK_OBS_HIGH) if reading == "task" else (OBS_LOW, OBS_HIGH)
+        self.steer_step = None if steer_rate is None else steer_rate * self.params.dt
+        if self.steer_step is not None:
+            low, high = np.append(low, np.float32(-1.0)), np.append(high, np.float32(1.0))
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
         self.action_space = gym.spaces.Box(
             ACTION_LOW.astype(np.float32), ACTION_HIGH.astype(np.float32), dtype=np.float32
@@ -180,6 +189,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         self._sim_steps = 0
         self._traffic = TrafficSource(self.rates, self.fleet, self.start_speed, self.np_random)
         self._ego = np.zeros(4)
+        self._steer = 0.0  # the wheel angle applied last (rad)
         self._rows: list[tuple[float, ...]] = []
         self._lanes: list[int] = []
         self._outcome = Outcome.RUNNING
@@ -370,6 +380,8 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         obs = build_observation(pos, ego, self.ego_length, self.ego_width, rows, slots)
         if self.reading == "task":
             obs = np.append(obs, np.float32(lane_end_distance(g.accel_end_x, x)))
+        if self.steer_step is not None:
+            obs = np.append(obs, np.float32(self._steer / _D_HIGH))
         seen = [(rows[j][0] - x, rows[j][1] - y, rows[j][4], rows[j][5]) for j in slots if j >= 0]
         d_v, d_safe = nearest_clearance(seen, self.ego_length, self.ego_width)
         terms = step_reward(
@@ -434,7 +446,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         except Exception as err:
             self._needs_reload = True
             raise SumoError(f"SUMO failed during reset: {err}") from err
-        self._steps, self._settled, self._distance = 0, 0, 0.0
+        self._steps, self._settled, self._distance, self._steer = 0, 0, 0.0, 0.0
         self._outcome = Outcome.RUNNING
         self._episode_over = False
         ego = self._ego.tolist()
@@ -467,7 +479,8 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             api.vehicle.moveToXY(vid, "", lane, front, g.lane_center_y(lane), 90.0, 1)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Advance 0.1 s. Actions outside the action space are clipped into it; NaN or inf raise
+        """Advance 0.1 s. Actions outside the action space are clipped into it, and with
+        `steer_rate` a wheel angle out of reach to the nearest reachable one; NaN or inf raise
         ValueError."""
         if self._episode_over:
             raise RuntimeError("the episode is over (or never started): call reset() first")
@@ -477,7 +490,9 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         accel, steer = a.tolist()
         if not (math.isfinite(accel) and math.isfinite(steer)):
             raise ValueError(f"action must be finite, got {[accel, steer]}")
-        clipped = (min(max(accel, _A_LOW), _A_HIGH), min(max(steer, _D_LOW), _D_HIGH))
+        low, high = self._steer_bounds()
+        clipped = (min(max(accel, _A_LOW), _A_HIGH), min(max(steer, low), high))
+        self._steer = clipped[1]
         prev = self._ego
         self._ego = bicycle_step(prev, np.array(clipped), self.params)
         ego = self._ego.tolist()
@@ -507,6 +522,14 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             time.sleep(self._step_due - now)
         self._step_due = max(self._step_due, now) + self.params.dt
 
+    def _steer_bounds(self) -> tuple[float, float]:
+        """The wheel angles reachable this step: the action space's, narrowed by `steer_rate`."""
+        if self.steer_step is None:
+            return _D_LOW, _D_HIGH
+        low = min(max(self._steer - self.steer_step, _D_LOW), _D_HIGH)
+        high = min(max(self._steer + self.steer_step, _D_LOW), _D_HIGH)
+        return low, high
+
     def world(self) -> World:
         """The current world near the ego, in plain numpy, for `pabal.shield`.
 
@@ -524,7 +547,14 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             left_edge=self._left_edge,
             right_edge=self._right_edge,
             params=self.params,
+            reachable=self._reachable(),
         )
+
+    def _reachable(self) -> tuple[np.ndarray, np.ndarray] | None:
+        if self.steer_step is None:
+            return None
+        low, high = self._steer_bounds()
+        return np.array([_A_LOW, low]), np.array([_A_HIGH, high])
 
     def _nearby(self) -> np.ndarray:
         others = np.array(self._rows, dtype=np.float64).reshape(-1, 6)

@@ -10,7 +10,8 @@ Units and frames
     World x/y frame in m (SUMO's network frame), headings counter-clockwise from +x in rad,
     speeds in m/s, time step `World.params.dt` in s. Action a = [a_x, delta]: longitudinal
     acceleration in m/s^2 and front wheel angle in rad (positive steers left), bounded by
-    `ACTION_LOW`/`ACTION_HIGH` = [-3, -0.7] / [3, 0.7] unless the shield is given others.
+    `ACTION_LOW`/`ACTION_HIGH` = [-3, -0.7] / [3, 0.7] unless the shield is given others, and
+    each call further by `World.reachable` when an actuator limit narrows what the ego can do.
 
 Geometry (Eqs. (14), (15))
     Every vehicle of length L is six circles of radius r = L/6 on its axis, centres at offsets

@@ -76,6 +76,8 @@ class _Target:
 
     u_star: np.ndarray
     weight: np.ndarray
+    u_low: np.ndarray  # this call's box, in the same units
+    u_high: np.ndarray
 
     def dist(self, u: np.ndarray) -> float:
         """Squared weighted distance from a*."""
@@ -175,13 +177,23 @@ class SafetyShield:
         road = self._road(world)
         model = BarrierModel.build(world, road, self.lam, self.cover, accel_max, self.lookahead)
         g, jac = model.linearise(a_star)
-        in_box = bool(np.all(a_star >= self.action_low) and np.all(a_star <= self.action_high))
+        low, high = self._box(world)
+        in_box = bool(np.all(a_star >= low) and np.all(a_star <= high))
         if in_box and g.max() <= 0.0:
             return self._finish(a_star, g, Status.UNCHANGED, 0, start)
-        target = _Target((a_star - self._mid) / self._half, self._weight(world))
+        u_star, u_low, u_high = ((a - self._mid) / self._half for a in (a_star, low, high))
+        target = _Target(u_star, self._weight(world), u_low, u_high)
         best, iterations = self._search(model, target, (g, jac) if in_box else None)
         status = Status.CORRECTED if best.feasible else Status.INFEASIBLE
         return self._finish(self._to_action(best.u), best.g, status, iterations, start)
+
+    def _box(self, world: World) -> tuple[np.ndarray, np.ndarray]:
+        """This call's action box: the shield's, narrowed to what the world says is reachable."""
+        if world.reachable is None:
+            return self.action_low, self.action_high
+        low = np.clip(world.reachable[0], self.action_low, self.action_high)
+        high = np.clip(world.reachable[1], low, self.action_high)
+        return low, high
 
     def _road(self, world: World) -> RoadEdges:
         """The segments of the world's edges, rebuilt only when the polylines change."""
@@ -243,20 +255,28 @@ class SafetyShield:
         solve from a* can end in a violating local minimum while a safe action exists.
         """
         best = _Best()
-        start = np.clip(target.u_star, -1.0, 1.0)
+        start = np.clip(target.u_star, target.u_low, target.u_high)
         iterations = self._sqp(model, target, start, best, at_star, give_up=GIVE_UP_SLACK)
         if best.feasible:
             return best, iterations
-        violation = model.max_violation_batch(self._grid_actions)
+        grid, grid_actions = self._grid_in(target)
+        violation = model.max_violation_batch(grid_actions)
         feasible = violation <= 0.0
         if feasible.any():
-            dist = (self._grid - target.u_star) ** 2 @ target.weight
+            dist = (grid - target.u_star) ** 2 @ target.weight
             j = int(np.argmin(np.where(feasible, dist, np.inf)))
         else:
             j = int(np.argmin(violation))
         if feasible[j] or violation[j] < best.violation:
-            iterations += self._sqp(model, target, self._grid[j], best)
+            iterations += self._sqp(model, target, grid[j], best)
         return best, iterations
+
+    def _grid_in(self, target: _Target) -> tuple[np.ndarray, np.ndarray]:
+        """The scan's grid (box-fraction units) and its actions, squeezed into the call's box."""
+        if np.all(target.u_low <= -1.0) and np.all(target.u_high >= 1.0):
+            return self._grid, self._grid_actions
+        grid = np.clip(self._grid, target.u_low, target.u_high)
+        return grid, self._to_action(grid)
 
     def _sqp(
         self,
@@ -279,7 +299,7 @@ class SafetyShield:
         merit = self._offer(best, target, u, g)
         radius = TRUST_RADIUS
         for iteration in range(1, self.max_iter + 1):
-            low, high = np.maximum(u - radius, -1.0), np.minimum(u + radius, 1.0)
+            low, high = np.maximum(u - radius, target.u_low), np.minimum(u + radius, target.u_high)
             jac_u = jac * self._half
             keep = _reachable(g, jac_u, u, low, high)
             solved = self._qp.solve(
@@ -382,3 +402,16 @@ def check_world(world: World) -> None:
             raise ValueError(f"world.{name} must be finite and > 0, got {value}")
     if (world.others[:, OTHER_LENGTH : OTHER_WIDTH + 1] <= 0.0).any():
         raise ValueError("world.others lengths and widths must be > 0")
+    if world.reachable is not None:
+        _check_reachable(world.reachable)
+
+
+def _check_reachable(reachable: tuple[np.ndarray, np.ndarray]) -> None:
+    try:
+        low, high = (np.asarray(b, dtype=float) for b in reachable)
+    except (TypeError, ValueError):
+        raise ValueError("world.reachable must be (low, high), arrays of shape (2,)") from None
+    if low.shape != (2,) or high.shape != (2,) or not np.isfinite([low, high]).all():
+        raise ValueError("world.reachable must be (low, high), finite arrays of shape (2,)")
+    if (low > high).any():
+        raise ValueError(f"world.reachable: low {low} exceeds high {high}")

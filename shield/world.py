@@ -30,6 +30,9 @@ class World:
                 The drivable area lies to the right of `left_edge` and to the left of
                 `right_edge`, so signed distances to the edges are positive inside the road.
     params      the ego's bicycle-model parameters (also holds the step dt)
+    reachable   (low, high) of the actions [a_x, delta] the ego can take this step, when an
+                actuator limit narrows them (the merge env's `steer_rate`); None: any action
+                in the shield's box. The shield's answer lies inside both.
     """
 
     ego_state: np.ndarray
@@ -39,3 +42,4 @@ class World:
     left_edge: np.ndarray
     right_edge: np.ndarray
     params: BicycleParams = field(default_factory=BicycleParams)
+    reachable: tuple[np.ndarray, np.ndarray] | None = None

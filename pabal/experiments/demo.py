@@ -247,8 +247,10 @@ def drive(env: gym.Env, driver: Driver, seed: int) -> Episode:
     driver.reset()
     while not done:
         images.append(image)  # the scene the action is chosen in
-        decision = driver.act(obs, env.unwrapped.world())
-        applied = np.clip(decision.action, ACTION_LOW, ACTION_HIGH)  # as the env does
+        world = env.unwrapped.world()
+        decision = driver.act(obs, world)
+        low, high = world.reachable or (ACTION_LOW, ACTION_HIGH)
+        applied = np.clip(decision.action, low, high)  # as the env does
         proposed = decision.action if decision.proposed is None else decision.proposed
         trace.append(_record(info, proposed, applied, decision.status))
         obs, _, terminated, truncated, info = env.step(decision.action.astype(np.float32))

@@ -278,6 +278,9 @@ def test_bad_configuration():
         OnRampMergeEnv(lane_rates=(0.1, 0.2))
     with pytest.raises(ValueError, match="backend"):
         OnRampMergeEnv(backend="grpc")
+    for rate in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="steer_rate"):
+            OnRampMergeEnv(steer_rate=rate)
 
 
 def test_sumo_failure_mid_episode_is_reported_and_reset_recovers(env):
@@ -452,3 +455,24 @@ def test_env_kwargs_the_env_rejects_are_a_config_error(kwargs, message):
 
     with pytest.raises(ConfigError, match=f"env.kwargs: {ENV_ID} rejects them: .*{message}"):
         builder.make_env(EnvConfig(id=ENV_ID, kwargs=kwargs))
+
+
+def test_a_steering_rate_limit_turns_the_wheels_a_step_at_a_time():
+    """steer_rate 0.4 rad/s: 0.04 rad per 0.1 s step towards the command, the angle applied
+    last at the end of the state, and the shield told what is within reach."""
+    e = OnRampMergeEnv(lane_rates=EMPTY, steer_rate=0.4)
+    try:
+        assert e.observation_space.shape == (58,)
+        obs, _ = e.reset(seed=0)
+        assert obs[57] == 0.0
+        applied = []
+        for command in (0.7, 0.7, 0.0, -0.01):
+            obs, *_ = e.step(np.array([0.0, command], np.float32))
+            applied.append(float(obs[57]) * 0.7)
+        assert applied == pytest.approx([0.04, 0.08, 0.04, 0.0], abs=1e-6)
+        low, high = e.world().reachable
+        assert low.tolist() == pytest.approx([-3.0, -0.04]) and high.tolist() == pytest.approx(
+            [3.0, 0.04]
+        )
+    finally:
+        e.close()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from shield_reference import barrier
@@ -122,3 +124,17 @@ def test_vehicle_ahead_in_the_next_lane_is_passed_on_the_free_side():
     assert result.status is Status.CORRECTED
     assert result.action[1] < action[1] and result.action[0] < action[0]
     assert barrier(world, result.action, 0.5).max() <= 0.0
+
+
+def test_a_steering_rate_limit_keeps_the_correction_within_reach():
+    """The env's `steer_rate` narrows the wheel angles the ego can reach this step
+    (`World.reachable`): the shield steers back as far as that allows and no farther."""
+    left, right = straight_road(5.0)
+    ego = np.array([0.0, -4.0, -0.15, 15.0])
+    free = World(ego, 4.5, 1.8, np.zeros((0, 6)), left, right)
+    unlimited = SafetyShield(0.5).correct(free, np.zeros(2))
+    reach = (np.array([-3.0, -0.02]), np.array([3.0, 0.02]))
+    limited = SafetyShield(0.5).correct(dataclasses.replace(free, reachable=reach), np.zeros(2))
+    assert unlimited.action[1] > 0.02  # without the limit it steers back harder
+    assert limited.action[1] == pytest.approx(0.02, abs=1e-9)
+    assert np.all(limited.action >= reach[0] - 1e-12) and np.all(limited.action <= reach[1] + 1e-12)

@@ -288,3 +288,30 @@ def test_lookahead_sees_a_faster_car_closing_from_behind():
     assert result.status is Status.CORRECTED
     assert result.action[1] < 0.0 or result.action[0] > 0.0  # steers away or speeds up
     assert barrier(world, result.action, 0.5, (1.0,)).max() <= 1e-6
+
+
+def test_an_action_out_of_reach_is_brought_into_it():
+    left = np.array([[-100.0, 5.0], [100.0, 5.0]])
+    right = np.array([[-100.0, -5.0], [100.0, -5.0]])
+    reach = (np.array([-3.0, 0.1]), np.array([3.0, 0.14]))
+    world = World(
+        np.array([0.0, 0.0, 0.0, 5.0]), 4.5, 1.8, np.zeros((0, 6)), left, right, reachable=reach
+    )
+    result = SafetyShield().correct(world, np.array([0.5, 0.0]))
+    assert result.status is Status.CORRECTED
+    np.testing.assert_allclose(result.action, [0.5, 0.1], atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("reachable", "message"),
+    [
+        ((np.zeros(3), np.ones(3)), "shape"),
+        ((np.array([0.0, np.nan]), np.ones(2)), "finite"),
+        ((np.ones(2), np.zeros(2)), "exceeds"),
+        ("no", "low, high"),
+    ],
+)
+def test_a_bad_reachable_box_is_a_value_error(reachable, message):
+    world = dataclasses.replace(random_scene(1, 2, False), reachable=reachable)
+    with pytest.raises(ValueError, match=f"world.reachable.*{message}|{message}"):
+        SafetyShield().correct(world, np.zeros(2))
