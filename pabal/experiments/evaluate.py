@@ -16,7 +16,7 @@ import os
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +38,9 @@ from pabal.monitor.view import duration
 
 TRIALS_FILE, SETTINGS_FILE = "trials.jsonl", "settings.json"
 RESULTS_FILE, TABLE_FILE = "results.json", "table.md"
+# Env kwargs that change what a driver can do, taken from the policies' training: the trials
+# run every method (the rule too) in that env. Traffic and reward settings are the trials' own.
+DRIVER_KWARGS = ("steer_rate",)
 
 
 class EvalError(Exception):
@@ -54,9 +57,10 @@ class EvalSettings:
     policies: dict[str, str]  # variant ("safe", "nosafe") -> path
     policy_sha256: dict[str, str]
     definitions: dict[str, dict[str, Any]]  # method -> how it drives (policy, lam, lookahead)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)  # DRIVER_KWARGS the policies share
 
     def comparable(self) -> dict[str, Any]:
-        return {"density": self.density, "seed": self.seed}
+        return {"density": self.density, "seed": self.seed, "env_kwargs": self.env_kwargs}
 
 
 def make_settings(
@@ -76,7 +80,27 @@ def make_settings(
         policies={v: str(policies[v]) for v in variants},
         policy_sha256={v: _sha256(policies[v]) for v in variants},
         definitions={m: method_definition(BY_NAME[m]) for m in methods},
+        env_kwargs=driver_kwargs({v: policies[v] for v in variants}),
     )
+
+
+def driver_kwargs(policies: dict[str, Path]) -> dict[str, Any]:
+    """The `DRIVER_KWARGS` the policies were trained with; they must agree."""
+    from pabal.experiments.policy_file import read_policy
+
+    found: dict[str, tuple[str, Any]] = {}
+    for variant, path in policies.items():
+        trained = read_policy(path).trained.get("env_kwargs") or {}
+        for key in DRIVER_KWARGS:
+            value = trained.get(key)
+            if key in found and found[key][1] != value:
+                other, theirs = found[key]
+                raise EvalError(
+                    f"the {other} policy was trained with {key}={theirs!r}, the {variant} "
+                    f"policy with {value!r}: the trials need one env for both"
+                )
+            found[key] = (variant, value)
+    return {k: v for k, (_, v) in found.items() if v is not None}
 
 
 def method_definition(method: Method) -> dict[str, Any]:
@@ -102,7 +126,7 @@ def _init_worker(settings: EvalSettings) -> None:
     from pabal.experiments.policy_file import read_policy
 
     torch.set_num_threads(1)
-    env = gym.make("pabal/OnRampMerge-v0", density=settings.density)
+    env = gym.make("pabal/OnRampMerge-v0", density=settings.density, **settings.env_kwargs)
     policies = {v: read_policy(p) for v, p in settings.policies.items()}
     drivers = {name: method_driver(BY_NAME[name], env, policies) for name in settings.methods}
     _WORKER.update(env=env, drivers=drivers)
@@ -142,6 +166,8 @@ class TrialLog:
         saved = out / SETTINGS_FILE
         if saved.exists():
             previous = _read_json(saved)
+            # Settings saved before env_kwargs were recorded ran the default env.
+            previous.setdefault("env_kwargs", {})
             for key, value in settings.comparable().items():
                 if previous.get(key) != value:
                     raise EvalError(

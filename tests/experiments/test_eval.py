@@ -192,3 +192,37 @@ def test_the_plain_progress_line_gives_the_rate_and_the_time_left(monkeypatch, c
         clock[0] += 1.5  # the line is due after 30 s: 20 trials, 1.5 s each, 880 left
         progress.advance()
     assert capsys.readouterr().err.strip() == "trials 120/1000, 0.7/s, 22m00s left"
+
+
+def test_the_trials_run_in_the_env_the_policies_were_trained_for(tmp_path):
+    """Policies trained with a steering-rate limit are evaluated under it, the rule too."""
+    kwargs = {"density": "medium", "safety_reward": True, "steer_rate": 0.4}
+    rate = {
+        "safe": tiny_policy_file(tmp_path / "safe.pt", 0, kwargs),
+        "nosafe": tiny_policy_file(tmp_path / "nosafe.pt", 1, {**kwargs, "safety_reward": False}),
+    }
+    settings = make_settings(["sdsac-0.5", "dsac-nosafe", "gap-acceptance"], "sparse", 3, rate)
+    assert settings.env_kwargs == {"steer_rate": 0.4}
+    log = TrialLog(tmp_path / "out", settings)
+    run_trials(settings, 1, 1, log)
+    assert {r["method"] for r in lines(tmp_path / "out" / "trials.jsonl")} == {
+        "sdsac-0.5",
+        "dsac-nosafe",
+        "gap-acceptance",
+    }
+    unlimited = make_settings(["sdsac-0.5"], "sparse", 3, {"safe": policies_without(tmp_path)})
+    with pytest.raises(EvalError, match="another env_kwargs"):
+        TrialLog(tmp_path / "out", unlimited)
+
+
+def policies_without(tmp_path):
+    return tiny_policy_file(tmp_path / "plain.pt", 2, {"density": "medium"})
+
+
+def test_policies_trained_for_different_envs_are_refused(tmp_path):
+    rate = {
+        "safe": tiny_policy_file(tmp_path / "safe.pt", 0, {"steer_rate": 0.4}),
+        "nosafe": tiny_policy_file(tmp_path / "nosafe.pt", 1, {}),
+    }
+    with pytest.raises(EvalError, match=r"trained with steer_rate=None, the safe policy with 0.4"):
+        make_settings(["dsac-safe", "dsac-nosafe"], "sparse", 0, rate)
