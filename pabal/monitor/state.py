@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, NamedTuple
 
@@ -260,11 +260,6 @@ def version_lag(
         return None
     expected = owner_version + (owner_rate or 0.0) * (at - owner_at)
     return max(0, round(expected - version))
-
-
-def outcome_metrics(outcomes: Iterable[str]) -> dict[str, float]:
-    """`eval/<outcome>_rate` values for metrics.csv, in the names `pabal-monitor runs/` plots."""
-    return {metrics.outcome_rate(o): r for o, r in metrics.outcome_rates(outcomes).items()}
 
 
 def transport_losses(counters: Mapping[str, float]) -> tuple[int, int]:

@@ -20,7 +20,6 @@ from pabal.monitor.state import (
     changes,
     classify,
     no_cluster_message,
-    outcome_metrics,
     transport_losses,
     version_lag,
 )
@@ -225,7 +224,6 @@ def test_outcome_rates():
         "timeout": 0.0,
     }
     assert outcome_rates(["", ""]) == {}
-    assert outcome_metrics(["timeout"])["eval/timeout_rate"] == 1.0
 
 
 def test_eval_and_episode_views():
