@@ -173,6 +173,8 @@ class SafetyShield:
         start = time.perf_counter()
         a_star = check_action(action)
         check_world(world)
+        if world.reachable is not None:  # what the vehicle does anyway: not a correction
+            a_star = np.clip(a_star, world.reachable[0], world.reachable[1])
         accel_max = max(self.action_high[0], a_star[0])
         road = self._road(world)
         model = BarrierModel.build(world, road, self.lam, self.cover, accel_max, self.lookahead)

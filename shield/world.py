@@ -32,7 +32,9 @@ class World:
     params      the ego's bicycle-model parameters (also holds the step dt)
     reachable   (low, high) of the actions [a_x, delta] the ego can take this step, when an
                 actuator limit narrows them (the merge env's `steer_rate`); None: any action
-                in the shield's box. The shield's answer lies inside both.
+                in the shield's box. The shield's answer lies inside both; a policy action
+                beyond reach counts as the nearest reachable one (the vehicle's own limit, not a
+                correction).
     """
 
     ego_state: np.ndarray

@@ -290,7 +290,8 @@ def test_lookahead_sees_a_faster_car_closing_from_behind():
     assert barrier(world, result.action, 0.5, (1.0,)).max() <= 1e-6
 
 
-def test_an_action_out_of_reach_is_brought_into_it():
+def test_an_action_out_of_reach_is_the_nearest_reachable_one_and_no_correction():
+    """The actuator limit clips it anyway: the shield does not count that as intervening."""
     left = np.array([[-100.0, 5.0], [100.0, 5.0]])
     right = np.array([[-100.0, -5.0], [100.0, -5.0]])
     reach = (np.array([-3.0, 0.1]), np.array([3.0, 0.14]))
@@ -298,8 +299,8 @@ def test_an_action_out_of_reach_is_brought_into_it():
         np.array([0.0, 0.0, 0.0, 5.0]), 4.5, 1.8, np.zeros((0, 6)), left, right, reachable=reach
     )
     result = SafetyShield().correct(world, np.array([0.5, 0.0]))
-    assert result.status is Status.CORRECTED
-    np.testing.assert_allclose(result.action, [0.5, 0.1], atol=1e-6)
+    assert result.status is Status.UNCHANGED
+    np.testing.assert_allclose(result.action, [0.5, 0.1], atol=1e-12)
 
 
 @pytest.mark.parametrize(
