@@ -59,7 +59,6 @@ class ActorDriver:
         index: int,
         transport: Transport,
         restarted: bool = False,
-        clock: Clock = WALL_CLOCK,
     ):
         env = builder.make_env(cfg.env)
         self.role = builder.build_actor(cfg, index, env, transport, cfg.topology.buffers)
@@ -373,9 +372,7 @@ class EvaluatorDriver:
     """Evaluates the newest policy each time the owner's version crosses the interval, one
     episode per step (so that the process keeps heartbeating through a long evaluation)."""
 
-    def __init__(
-        self, cfg: TrainConfig, index: int, transport: Transport, clock: Clock = WALL_CLOCK
-    ):
+    def __init__(self, cfg: TrainConfig, index: int, transport: Transport):
         self.cfg = cfg
         self.env = builder.make_env(cfg.env, for_eval=True)
         self.role = builder.build_evaluator(cfg, self.env, transport)
@@ -431,6 +428,7 @@ class EvaluatorDriver:
             self._play()
         while self.step() and self._running is not None:
             pass
+        self.role.update()
         if final and self._newest_unscored():
             self._running = Evaluation(self.role.version)
             while self._running is not None:
@@ -440,12 +438,13 @@ class EvaluatorDriver:
     def _newest_unscored(self) -> bool:
         """Whether the newest policy is one no evaluation has scored, nor one at or past the
         budget (a cluster's owner runs on a little past it until it is stopped)."""
-        self.role.update()
         held = self.role.version
         last = self.results[-1].version if self.results else -1
         return held >= 0 and last < min(held, self.cfg.budget.updates)
 
 
+# The drivers whose rules are timed, and so read the process's clock.
+TIMED = ("buffer", "learner", "owner")
 DRIVERS: dict[str, type] = {
     "actor": ActorDriver,
     "buffer": BufferDriver,
@@ -465,8 +464,10 @@ def make_driver(
 ) -> Driver:
     torch.set_num_threads(cfg.run.threads)
     if role == "actor":  # the one role whose start depends on its past lives
-        return ActorDriver(cfg, index, transport, restarted=restarts > 0, clock=clock)
-    return DRIVERS[role](cfg, index, transport, clock=clock)
+        return ActorDriver(cfg, index, transport, restarted=restarts > 0)
+    if role in TIMED:
+        return DRIVERS[role](cfg, index, transport, clock=clock)
+    return DRIVERS[role](cfg, index, transport)
 
 
 def host(

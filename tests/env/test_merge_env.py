@@ -447,7 +447,11 @@ def test_lane_end_distance_is_the_last_element(empty_road):
 
 @pytest.mark.parametrize(
     ("kwargs", "message"),
-    [({"density": "foo"}, "density must be one of"), ({"reward_weights": {"kc1": 1}}, "kc1")],
+    [
+        ({"density": "foo"}, "density must be one of"),
+        ({"reward_weights": {"kc1": 1}}, "kc1"),
+        ({"steer_rate": -0.4}, "steer_rate must be a finite number > 0"),
+    ],
 )
 def test_env_kwargs_the_env_rejects_are_a_config_error(kwargs, message):
     from pabal import builder
