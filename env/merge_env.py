@@ -158,6 +158,11 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         self.safety_reward = safety_reward
         self.reading = reading
         self.weights = resolve_weights(reading, reward_weights)
+        if self.weights.k_dsteer != 0.0 and steer_rate is None:
+            raise ValueError(
+                "reward_weights.k_dsteer charges the wheel angle's change per step "
+                "over steer_rate's largest: it needs steer_rate"
+            )
         self.success_hold = SUCCESS_HOLD if reading == "task" else 1
         self.fleet = tuple(fleet or FLEET)
         self.start_speed = start_speed or StartSpeed()
@@ -371,7 +376,12 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         return lane >= 1 and abs(offset) <= SETTLED_OFFSET and sideways <= SETTLED_LATERAL_SPEED
 
     def _observe(
-        self, ego: Sequence[float], outcome: Outcome, prev_phi: float, action: Sequence[float]
+        self,
+        ego: Sequence[float],
+        outcome: Outcome,
+        prev_phi: float,
+        action: Sequence[float],
+        steer_change: float = 0.0,
     ) -> tuple[np.ndarray, RewardTerms, int]:
         g, rows = self.geometry, self._rows
         x, y, phi, v = ego
@@ -396,6 +406,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             yaw_rate=(phi - prev_phi) / self.params.dt,
             steer=action[1],
             accel=action[0],
+            steer_change=steer_change,
             safety=self.safety_reward,
             reading=self.reading,
         )
@@ -492,6 +503,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"action must be finite, got {[accel, steer]}")
         low, high = self._steer_bounds()
         clipped = (min(max(accel, _A_LOW), _A_HIGH), min(max(steer, low), high))
+        change = 0.0 if self.steer_step is None else (clipped[1] - self._steer) / self.steer_step
         self._steer = clipped[1]
         prev = self._ego
         self._ego = bicycle_step(prev, np.array(clipped), self.params)
@@ -506,7 +518,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         except Exception as err:
             self._needs_reload = self._episode_over = True
             raise SumoError(f"SUMO failed during step {self._steps}: {err}") from err
-        obs, terms, lane = self._observe(ego, self._outcome, float(prev[2]), clipped)
+        obs, terms, lane = self._observe(ego, self._outcome, float(prev[2]), clipped, change)
         timeout = self._outcome is Outcome.TIMEOUT
         truncated = timeout and self.reading == "paper"
         terminated = self._outcome is not Outcome.RUNNING and not truncated

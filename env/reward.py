@@ -20,6 +20,7 @@ The step reward is
     r_task       = k_t1 d_m^2 + k_t2 phi_e^2 + k_t3 d_c^2                 eq. (r_task)
     r_efficiency = k_e (v_e - v_exp)                                     eq. (r_efficiency)
     r_comfort    = k_c1 dphi_e^2 + k_c2 delta^2 + k_c3 a_x^2              eq. (r_comfort)
+                   + k_dsteer (d_delta / d_delta_max)^2     (not in the paper; 0 by default)
 
 k_e: the text calls it negative, Table 1 gives +0.5. With the linear form printed, a negative
 k_e would pay the ego for driving slowly, down to standing still, which contradicts "to enhance
@@ -81,6 +82,9 @@ class RewardWeights:
     failure: float = -200.0  # leaving the road, the end of the acceleration lane, the timeout
     collision: float = -200.0
     d_v_cap: float = 10.0
+    # Not in the paper: the applied wheel angle's change per step over the largest change
+    # `steer_rate` allows, squared (so it needs `steer_rate`); 0 leaves r_comfort as Table 1's.
+    k_dsteer: float = 0.0
 
 
 # The task reading's terminal rewards: failures cost more than the step rewards before them can
@@ -173,10 +177,12 @@ def step_reward(
     yaw_rate: float,
     steer: float,
     accel: float,
+    steer_change: float = 0.0,
     safety: bool = True,
     reading: Reading = "task",
 ) -> RewardTerms:
-    """Reward of one step; `safety=False` drops r_safe (the paper's ablation)."""
+    """Reward of one step; `safety=False` drops r_safe (the paper's ablation). `steer_change`
+    is the applied wheel angle's change over the largest one allowed, in [-1, 1]."""
     if outcome is Outcome.SUCCESS:
         return RewardTerms(0.0, 0.0, 0.0, 0.0, w.success)
     if outcome is Outcome.COLLISION:
@@ -189,6 +195,7 @@ def step_reward(
         task = w.k_t1 * d_m**2 + w.k_t2 * heading**2 + w.k_t3 * d_c**2
         efficiency = w.k_e * (speed - w.v_exp)
         comfort = w.k_c1 * yaw_rate**2 + w.k_c2 * steer**2 + w.k_c3 * accel**2
+        comfort += w.k_dsteer * steer_change**2
         return RewardTerms(safe, task, efficiency, comfort, 0.0)
     safe = w.k_s * (w.d_v_cap - near) / LANE_SCALE if safety else 0.0
     m, c = d_m / LANE_SCALE, d_c / OFFSET_SCALE
@@ -196,4 +203,5 @@ def step_reward(
     efficiency = w.k_e * (speed - w.v_exp)
     steer_n, accel_n = steer / STEER_MAX, accel / ACCEL_MAX
     comfort = w.k_c1 * yaw_rate**2 + w.k_c2 * steer_n**2 + w.k_c3 * accel_n**2
+    comfort += w.k_dsteer * steer_change**2
     return RewardTerms(safe, task, efficiency, comfort, 0.0)

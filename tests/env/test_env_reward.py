@@ -114,6 +114,14 @@ def test_task_terms_on_the_networks_scales():
     assert c.comfort == pytest.approx(-15 * (0.04 + 0.25 + 1.0))
 
 
+@pytest.mark.parametrize("reading", ["task", "paper"])
+def test_the_wheel_angle_change_costs_only_when_weighted(reading):
+    moving = {**TASK, "reading": reading, "steer_change": -0.5}
+    assert step_reward(TASK_WEIGHTS, **moving).comfort == 0.0  # Table 1 has no such term
+    weighted = replace(TASK_WEIGHTS, k_dsteer=-5.0)
+    assert step_reward(weighted, **moving).comfort == pytest.approx(-5.0 * 0.25)
+
+
 def test_outcome_failed():
     assert not Outcome.RUNNING.failed and not Outcome.SUCCESS.failed
     assert all(o.failed for o in (Outcome.COLLISION, Outcome.OFF_ROAD, Outcome.TIMEOUT))

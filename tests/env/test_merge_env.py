@@ -451,6 +451,7 @@ def test_lane_end_distance_is_the_last_element(empty_road):
         ({"density": "foo"}, "density must be one of"),
         ({"reward_weights": {"kc1": 1}}, "kc1"),
         ({"steer_rate": -0.4}, "steer_rate must be a finite number > 0"),
+        ({"reward_weights": {"k_dsteer": -5.0}}, "k_dsteer .* needs steer_rate"),
     ],
 )
 def test_env_kwargs_the_env_rejects_are_a_config_error(kwargs, message):
@@ -478,5 +479,21 @@ def test_a_steering_rate_limit_turns_the_wheels_a_step_at_a_time():
         assert low.tolist() == pytest.approx([-3.0, -0.04]) and high.tolist() == pytest.approx(
             [3.0, 0.04]
         )
+    finally:
+        e.close()
+
+
+def test_the_wheel_angle_change_is_charged_per_step_of_the_limit():
+    """k_dsteer charges (applied change / 0.04 rad)^2: a full step costs the weight, holding
+    the angle nothing, and a command beyond reach only what is applied."""
+    only_dsteer = {"k_dsteer": -5.0, "k_c1": 0.0, "k_c2": 0.0}
+    e = OnRampMergeEnv(lane_rates=EMPTY, steer_rate=0.4, reward_weights=only_dsteer)
+    try:
+        e.reset(seed=0, options={"ego_state": [150.0, G.accel_center_y, 0.0, 10.0]})
+        comforts = []
+        for command in (0.7, 0.06, 0.06):  # applied changes: +0.04, +0.02, 0
+            *_, info = e.step(np.array([0.0, command], np.float32))
+            comforts.append(info["reward_terms"]["comfort"])
+        assert comforts == pytest.approx([-5.0, -5.0 * 0.25, 0.0], abs=1e-6)
     finally:
         e.close()
