@@ -234,7 +234,7 @@ def latency_table(w: dict[str, np.ndarray]) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("which", choices=["overhead", "scaling", "wire"])
     parser.add_argument("--seconds", type=float, default=40.0)
     parser.add_argument(

@@ -141,7 +141,7 @@ def bench_memory(density: str, steps: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--steps", type=int, default=20000, help="env and libsumo steps")
     parser.add_argument("--density", default="medium", choices=sorted(pabal.env.DENSITY_PRESETS))
     parser.add_argument("--highway-steps", type=int, default=300)

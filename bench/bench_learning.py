@@ -151,7 +151,7 @@ def report(runs: dict[str, list[Path]], interval: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--config", type=Path, default=Path("configs/cluster.yaml"))
     parser.add_argument("--updates", type=int, default=5000)
     parser.add_argument("--eval-interval", type=int, default=1000)

@@ -43,7 +43,7 @@ def run_setting(job: tuple[str, float, int, int, str]) -> tuple[str, collections
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--trials", type=int, default=2000)
     parser.add_argument("--lookahead", nargs="+", default=["none", "0.3", "0.5", "1.0"])
     parser.add_argument("--lam", type=float, default=0.5)

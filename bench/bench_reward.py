@@ -16,7 +16,7 @@ from pabal.testing.scripted import INTENDED, ranking
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--scenes", type=int, default=32, help="scenes per driver (seeds 100 up)")
     parser.add_argument("--density", default="medium")
     args = parser.parse_args()

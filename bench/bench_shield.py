@@ -192,7 +192,7 @@ def print_by_status(name: str, times: np.ndarray, statuses: list[Status]) -> Non
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--scenes", type=int, default=2000)
     parser.add_argument("--cvxpy-scenes", type=int, default=200)
     parser.add_argument("--curved", action="store_true", help="an arc instead of a straight road")

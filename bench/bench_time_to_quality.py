@@ -180,7 +180,7 @@ def plot(curves: dict[str, list[Point]], path: Path, minutes: float) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--minutes", type=float, default=30.0)
     parser.add_argument("--config", type=Path, default=Path("configs/merge-2core.yaml"))
     parser.add_argument("--eval-interval", type=int, default=5000)

@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--out", type=Path, default=Path("runs/pendulum-check"))
     parser.add_argument("--set", dest="overrides", action="append", default=[])
     args = parser.parse_args()

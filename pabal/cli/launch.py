@@ -17,7 +17,9 @@ EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="pabal-launch", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="pabal-launch", description=" ".join(__doc__.split("\n\n")[0].split())
+    )
     parser.add_argument(
         "config", type=Path, help="training config (YAML), e.g. configs/single.yaml"
     )

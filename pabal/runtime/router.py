@@ -43,7 +43,7 @@ def router_settings(c: ClusterConfig) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--config", type=Path, required=True)
     parser.add_argument(
         "--print-config", action="store_true", help="print the router's zenohd config and exit"

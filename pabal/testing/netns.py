@@ -542,7 +542,7 @@ def probe(endpoint: str, seconds: float, certs: Path | None = None) -> None:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     sub = parser.add_subparsers(dest="command")
     p = sub.add_parser("probe", help="(inside namespace A) print snapshots of the run")
     p.add_argument("--endpoint", required=True)
