@@ -3,7 +3,7 @@
 #   make test   run the test suite
 #   make curves training curves: 5 seeds x (with, without r_safe) on configs/merge-2core.yaml
 #               with CURVE_UPDATES updates each (evaluated every CURVE_EVAL_INTERVAL), then
-#               docs/img/training-curves.png
+#               docs/img/training-curves-seeds.png
 #               (make -j2 curves runs two at a time)
 VENV ?= .venv
 PYTHON ?= python3
@@ -40,7 +40,7 @@ bench: $(STAMP)
 # One cluster per run, each on its own port; a finished run leaves a stamp, so a stopped
 # `make curves` redoes only what is missing (an unfinished run resumes from its checkpoint).
 curves: $(CURVE_RUNS:%=runs/.done/%)
-	$(VENV)/bin/pabal curves $(CURVE_RUNS:%=runs/%) --out docs/img/training-curves.png \
+	$(VENV)/bin/pabal curves $(CURVE_RUNS:%=runs/%) --out docs/img/training-curves-seeds.png \
 		--machine "$$(nproc) CPU cores, two runs at a time"
 
 runs/.done/curve-%: $(STAMP)
