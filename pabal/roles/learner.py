@@ -25,7 +25,9 @@ class LearnerRole:
     gradient per version it receives (`gradients_per_version`).
 
     A learner in the parameter owner's process (`shares_model`) computes on the owner's model,
-    which the owner updates in place: it loads no weights and receives none.
+    which the owner updates in place: it loads no weights and receives none, and it computes
+    only the current round. Computing ahead would hold the owner's thread for a whole gradient
+    while other groups' shares wait to be applied and their learners wait for weights.
     """
 
     def __init__(
@@ -55,6 +57,7 @@ class LearnerRole:
         # counts rounds, which all learners agree on; async learners see versions skip and
         # count their own gradients instead.
         self.plan = plan
+        self.shares_model = shares_model
         self._next_round = (-1, 0)  # sync: (incarnation, first round not yet sent)
         self._pending: Callable[[], BatchReply | None] | None = None  # the next batch's request
         self._on_version: tuple[tuple[int, int], int] = ((-1, -1), 0)
@@ -109,6 +112,8 @@ class LearnerRole:
         incarnation, after = self._next_round
         after = after if incarnation == self.model.incarnation else 0
         round_ = self.plan.next_round(self.index, after, self.model.version)
+        if self.shares_model:  # its shares reach the owner by reference: none is ever lost
+            return round_ if round_ == self.model.version else None
         if round_ is None and self._pace_expired():  # resend: a share may have been lost
             round_ = self.plan.newest_round(self.index, self.model.version)
         return round_

@@ -18,7 +18,10 @@ from pabal.transport.inproc import InProcTransport
 
 
 def make_learner(
-    index: int = 0, plan: RoundPlan | None = None, clock: Clock = lambda: 100.0
+    index: int = 0,
+    plan: RoundPlan | None = None,
+    clock: Clock = lambda: 100.0,
+    shares_model: bool = False,
 ) -> tuple[LearnerRole, object]:
     transport = InProcTransport()
     model = DSACModel(
@@ -28,7 +31,15 @@ def make_learner(
     transport.serve(Channel.BATCH, 0, lambda req: BatchReply(batch))
     grads = transport.subscribe(Channel.GRADIENTS)
     role = LearnerRole(
-        index, model, transport, num_buffers=1, batch_size=4, seed=0, plan=plan, clock=clock
+        index,
+        model,
+        transport,
+        num_buffers=1,
+        batch_size=4,
+        seed=0,
+        plan=plan,
+        clock=clock,
+        shares_model=shares_model,
     )
     return role, grads
 
@@ -88,6 +99,20 @@ def test_grouped_learners_take_their_groups_rounds():
     assert sent_rounds(learner, grads, 2) == [(1, 0)]  # round 3 needs version 2
     learner.model.version = 2
     assert sent_rounds(learner, grads, 2) == [(3, 2)]
+
+
+def test_the_owners_own_learner_computes_only_the_current_round():
+    """In the owner's process a round computed ahead would hold the owner's thread while the
+    other group's share waits to be applied, and its rounds would all be a version stale."""
+    now = [100.0]
+    plan = RoundPlan(learners=2, rounds_in_flight=2, groups=2)
+    learner, grads = make_learner(plan=plan, clock=lambda: now[0], shares_model=True)
+    assert sent_rounds(learner, grads, 2) == [(0, 0)]
+    learner.model.version = 1  # round 2 is its next, allowed on version 1, but not current
+    now[0] += learner_module.PACE_TIMEOUT_S + 0.1  # and no resend: its shares are never lost
+    assert sent_rounds(learner, grads, 2) == []
+    learner.model.version = 2
+    assert sent_rounds(learner, grads, 2) == [(2, 2)]
 
 
 def test_a_sync_learner_resends_its_newest_round_when_the_owner_is_quiet():
