@@ -10,7 +10,8 @@ At most `rounds_in_flight` groups compute at once, so more groups than that add 
 concurrency, only weight transfers: `pabal.builder.round_plan` forms rounds_in_flight groups
 and leaves the other learners as spares, which compute nothing. Learner 0 is then in every
 other round (every round in lockstep), and it computes on the owner's own model when it runs
-in the owner's process.
+in the owner's process, and then only the current round (`LearnerRole`): the other groups'
+rounds are the ones computed ahead.
 """
 
 from __future__ import annotations
