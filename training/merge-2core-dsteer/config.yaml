@@ -1,6 +1,6 @@
 mode: single
 run:
-  name: merge-2core-smooth
+  name: merge-2core-dsteer
   dir: runs
   seed: 0
   device: auto
@@ -15,6 +15,8 @@ env:
     density: medium
     safety_reward: true
     steer_rate: 0.4
+    reward_weights:
+      k_dsteer: -5
   eval_kwargs:
     backend: traci
   max_episode_steps: 1000
@@ -75,7 +77,7 @@ eval:
   first_seed: 1000000
   target_success: 0.95
 budget:
-  updates: 1000000
+  updates: 150000
   env_steps: null
 cluster:
   nodes:
