@@ -144,7 +144,8 @@ class OwnerConfig(Strict):
     combine: Literal["sync", "async"] = "sync"
     # sync only (default 2): consecutive updates being computed at once. 1 is lockstep (each
     # share on the newest weights); k lets the next k - 1 rounds be computed while the owner
-    # applies the current one, each share at most k - 1 versions stale (pabal/roles/rounds.py).
+    # applies the current one, each share at most k - 1 versions stale (pabal/roles/rounds.py);
+    # the learner in the owner's process always computes on the newest weights.
     rounds_in_flight: int | None = Field(default=None, ge=1)
     # sync only (default 1): learners sharing each round's batch. rounds_in_flight groups of
     # this many take the rounds in turn (more groups would add weight transfers, not
