@@ -17,7 +17,7 @@ import os
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -84,6 +84,8 @@ _INIT_LOW, _INIT_HIGH = np.array([5.0, -0.3, -0.05, 10.0]), np.array([20.0, 0.3,
 # A settled merge (task reading): the centre this close to a mainline lane's centreline (the
 # body then lies inside that lane), sideways speed below this, for SUCCESS_HOLD steps.
 SETTLED_OFFSET, SETTLED_LATERAL_SPEED, SUCCESS_HOLD = 0.9, 1.0, 5
+SteerCommand = Literal["angle", "rate"]
+STEER_COMMANDS: tuple[SteerCommand, ...] = ("angle", "rate")
 
 
 class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -118,6 +120,10 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         steer_rate: the front wheels' largest turning rate (rad/s), an actuator limit the
             paper does not have; the state then ends with the wheel angle applied last, and
             `world()` says which angles are reachable. None (default): any angle every step.
+        steer_command: what the action's second element sets: "angle" (the paper's), the
+            front wheels' angle; "rate" (needs `steer_rate`), their turn this step, as a share
+            of the largest (+-0.7 is a full step of `steer_rate`), so that holding the wheel
+            still is the action 0. `controls()` and `command()` translate.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -141,6 +147,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         warmup_time: float = 20.0,
         cache_dir: str | os.PathLike[str] | None = None,
         steer_rate: float | None = None,
+        steer_command: SteerCommand = "angle",
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
@@ -152,6 +159,14 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if steer_rate is not None and not (math.isfinite(steer_rate) and steer_rate > 0.0):
             raise ValueError(f"steer_rate must be a finite number > 0 (rad/s), got {steer_rate}")
+        if steer_command not in STEER_COMMANDS:
+            raise ValueError(
+                f"steer_command must be one of {STEER_COMMANDS}, got {steer_command!r}"
+            )
+        if steer_command == "rate" and steer_rate is None:
+            raise ValueError(
+                'steer_command "rate" turns the wheel in steps of steer_rate: it needs steer_rate'
+            )
         self.render_mode = render_mode
         self.geometry = geometry or RoadGeometry()
         self.rates = resolve_rates(density, lane_rates, self.geometry.main_lanes)
@@ -174,6 +189,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         self.ego_length, self.ego_width = EGO_TYPE.length, EGO_TYPE.width
         low, high = (TASK_OBS_LOW, TASK_OBS_HIGH) if reading == "task" else (OBS_LOW, OBS_HIGH)
         self.steer_step = None if steer_rate is None else steer_rate * self.params.dt
+        self.steer_command = steer_command
         if self.steer_step is not None:
             low, high = np.append(low, np.float32(-1.0)), np.append(high, np.float32(1.0))
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
@@ -498,9 +514,9 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (2,):
             raise ValueError(f"action must have shape (2,) = [a_x, delta], got {a.shape}")
-        accel, steer = a.tolist()
-        if not (math.isfinite(accel) and math.isfinite(steer)):
-            raise ValueError(f"action must be finite, got {[accel, steer]}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        accel, steer = self.controls(a).tolist()
         low, high = self._steer_bounds()
         clipped = (min(max(accel, _A_LOW), _A_HIGH), min(max(steer, low), high))
         change = 0.0 if self.steer_step is None else (clipped[1] - self._steer) / self.steer_step
@@ -533,6 +549,22 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         if self._step_due > now:
             time.sleep(self._step_due - now)
         self._step_due = max(self._step_due, now) + self.params.dt
+
+    def controls(self, action: np.ndarray) -> np.ndarray:
+        """[a_x, delta] that `action` commands now, in the shield's units (before the env clips
+        them into reach): the action itself, or with steer_command "rate" the wheel angle its
+        turn leads to."""
+        a = np.asarray(action, dtype=np.float64)
+        if self.steer_command == "angle":
+            return a
+        return np.array([a[0], self._steer + a[1] / _D_HIGH * self.steer_step])
+
+    def command(self, controls: np.ndarray) -> np.ndarray:
+        """The action that commands `controls` ([a_x, delta]) now: `controls()`'s inverse."""
+        c = np.asarray(controls, dtype=np.float64)
+        if self.steer_command == "angle":
+            return c
+        return np.array([c[0], (c[1] - self._steer) / self.steer_step * _D_HIGH])
 
     def _steer_bounds(self) -> tuple[float, float]:
         """The wheel angles reachable this step: the action space's, narrowed by `steer_rate`."""

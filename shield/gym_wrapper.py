@@ -1,8 +1,8 @@
 """Gymnasium glue for the shield: a wrapper that shields every step, and an evaluation policy.
 
-The env must expose `env.unwrapped.world() -> World` describing the scene before the step (as
-`pabal/OnRampMerge-v0` does) and take actions [a_x, delta] in the physical units of
-`pabal.shield.dynamics`. Kept apart from `pabal.shield` so that the shield itself never
+The env must expose `env.unwrapped.world() -> World` describing the scene before the step, and
+`controls(action)` / `command(controls)` translating its actions to [a_x, delta] in the
+physical units of `pabal.shield.dynamics` and back (as `pabal/OnRampMerge-v0` does). Kept apart from `pabal.shield` so that the shield itself never
 imports gymnasium.
 """
 
@@ -32,9 +32,9 @@ def step_info(result: ShieldResult, proposed: np.ndarray) -> dict[str, Any]:
 
 
 class ShieldWrapper(gym.Wrapper):
-    """Replaces each action by `shield.correct(env.unwrapped.world(), action).action`.
+    """Replaces each action by the one that commands `shield.correct(world, controls).action`.
 
-    `info["shield"]` holds the step's record (see `step_info`); when an episode ends it also
+    `info["shield"]` holds the step's record (see `step_info`; its actions are [a_x, delta]); when an episode ends it also
     holds `episode_interventions` and `episode_infeasible`. `metrics()` gives the shield's
     cumulative `shield/*` counters and latencies for logging. Without a `shield`, it uses
     `SafetyShield(footprint=True)`: `pabal/OnRampMerge-v0` judges collisions and road
@@ -54,11 +54,12 @@ class ShieldWrapper(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        proposed = np.asarray(action, dtype=np.float64)
-        result = self.shield.correct(self.env.unwrapped.world(), proposed)
+        base = self.env.unwrapped
+        proposed = base.controls(np.asarray(action, dtype=np.float64))
+        result = self.shield.correct(base.world(), proposed)
         self._episode_interventions += result.status is not Status.UNCHANGED
         self._episode_infeasible += result.status is Status.INFEASIBLE
-        safe = result.action.astype(self.action_space.dtype)
+        safe = base.command(result.action).astype(self.action_space.dtype)
         obs, reward, terminated, truncated, info = self.env.step(safe)
         record = step_info(result, proposed)
         if terminated or truncated:
@@ -82,7 +83,8 @@ def shielded_policy(
     """
 
     def act(obs: Any) -> np.ndarray:
-        a_star = np.asarray(mean_action(obs), dtype=np.float64)
-        return shield.correct(env.unwrapped.world(), a_star).action
+        base = env.unwrapped
+        a_star = base.controls(np.asarray(mean_action(obs), dtype=np.float64))
+        return base.command(shield.correct(base.world(), a_star).action)
 
     return act

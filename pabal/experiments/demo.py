@@ -189,7 +189,7 @@ def policy_driver(
     shield = None
     if lam is not None:
         shield = SafetyShield(lam=lam, footprint=True, lookahead=lookahead)
-    return PolicyDriver(policy, shield)
+    return PolicyDriver(policy, shield, env.unwrapped.controls)
 
 
 def _result(
@@ -253,7 +253,8 @@ def drive(env: gym.Env, driver: Driver, seed: int) -> Episode:
         applied = np.clip(decision.action, low, high)  # as the env does
         proposed = decision.action if decision.proposed is None else decision.proposed
         trace.append(_record(info, proposed, applied, decision.status))
-        obs, _, terminated, truncated, info = env.step(decision.action.astype(np.float32))
+        action = env.unwrapped.command(decision.action).astype(np.float32)
+        obs, _, terminated, truncated, info = env.step(action)
         done = terminated or truncated
         image = env.render()
         if done or len(trace) % FRAME_EVERY == 0:

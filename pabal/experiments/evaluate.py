@@ -144,7 +144,7 @@ def method_driver(method: Method, env: Any, policies: dict[str, Any]) -> Any:
         shield = None
     else:
         shield = SafetyShield(lam=method.lam, footprint=True, lookahead=method.lookahead)
-    return PolicyDriver(policies[method.policy], shield)
+    return PolicyDriver(policies[method.policy], shield, env.unwrapped.controls)
 
 
 def _run_task(task: tuple[str, int]) -> dict[str, Any]:

@@ -7,6 +7,7 @@ ego's heading (mean |jerk| of a_x, mean |yaw rate|).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
@@ -48,16 +49,23 @@ class Driver(Protocol):
 
 class PolicyDriver:
     """A trained policy's mean action, through the shield when there is one (Algorithm 1):
-    what Table 3's trials and the demonstrations drive with."""
+    what Table 3's trials and the demonstrations drive with. `controls` maps the policy's
+    action to [a_x, delta] (the env's `controls`, for a policy that commands wheel turns)."""
 
-    def __init__(self, policy: PolicyFile, shield: SafetyShield | None) -> None:
+    def __init__(
+        self,
+        policy: PolicyFile,
+        shield: SafetyShield | None,
+        controls: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> None:
         self.policy, self.shield = policy, shield
+        self.controls = controls or (lambda action: action)
 
     def reset(self) -> None:
         pass
 
     def act(self, obs: np.ndarray, world: World) -> Decision:
-        a_star = self.policy.mean_action(obs)
+        a_star = self.controls(self.policy.mean_action(obs))
         if self.shield is None:
             return Decision(a_star, proposed=a_star)
         result = self.shield.correct(world, a_star)
@@ -105,7 +113,8 @@ def run_trial(env: gym.Env, driver: Driver, method: str, seed: int) -> TrialResu
     done = False
     while not done:
         decision = driver.act(obs, base.world())
-        obs, _, terminated, truncated, info = env.step(decision.action.astype(np.float32))
+        action = base.command(decision.action).astype(np.float32)
+        obs, _, terminated, truncated, info = env.step(action)
         accels.append(float(np.clip(decision.action[0], *_accel_bounds(env))))
         headings.append(float(info["ego_state"][2]))
         interventions += decision.intervened

@@ -452,6 +452,8 @@ def test_lane_end_distance_is_the_last_element(empty_road):
         ({"reward_weights": {"kc1": 1}}, "kc1"),
         ({"steer_rate": -0.4}, "steer_rate must be a finite number > 0"),
         ({"reward_weights": {"k_dsteer": -5.0}}, "k_dsteer .* needs steer_rate"),
+        ({"steer_command": "rate"}, 'steer_command "rate" .* needs steer_rate'),
+        ({"steer_command": "turn"}, "steer_command must be one of"),
     ],
 )
 def test_env_kwargs_the_env_rejects_are_a_config_error(kwargs, message):
@@ -497,3 +499,47 @@ def test_the_wheel_angle_change_is_charged_per_step_of_the_limit():
         assert comforts == pytest.approx([-5.0, -5.0 * 0.25, 0.0], abs=1e-6)
     finally:
         e.close()
+
+
+def test_a_rate_command_turns_the_wheels_by_its_share_of_a_step():
+    """steer_command "rate": +-0.7 turns a full step of the limit, 0 holds the wheel, and
+    `controls` / `command` translate between the action and the wheel angle it leads to."""
+    e = OnRampMergeEnv(lane_rates=EMPTY, steer_rate=0.4, steer_command="rate")
+    try:
+        e.reset(seed=0, options={"ego_state": [150.0, G.accel_center_y, 0.0, 10.0]})
+        applied = []
+        for turn in (0.7, 0.35, 0.0, -0.7, -0.7):
+            obs, *_ = e.step(np.array([0.0, turn], np.float32))
+            applied.append(float(obs[57]) * 0.7)
+        assert applied == pytest.approx([0.04, 0.06, 0.06, 0.02, -0.02], abs=1e-6)
+        controls = e.controls(np.array([1.0, 0.35]))
+        assert controls.tolist() == pytest.approx([1.0, 0.0], abs=1e-6)
+        np.testing.assert_allclose(e.command(controls), [1.0, 0.35], atol=1e-9)
+        np.testing.assert_allclose(e.command([0.5, -0.02]), [0.5, 0.0], atol=1e-5)
+    finally:
+        e.close()
+
+
+def test_the_shield_corrects_a_rate_command_in_wheel_angles():
+    """ShieldWrapper hands the shield the wheel angle a turn leads to and the env the turn that
+    reaches the shield's angle: what the env applies is the record's action."""
+    from pabal.shield import SafetyShield
+    from pabal.shield.gym_wrapper import ShieldWrapper
+
+    base = OnRampMergeEnv(density="dense", steer_rate=0.4, steer_command="rate")
+    env = ShieldWrapper(base, SafetyShield(lam=0.5, footprint=True))
+    try:
+        env.reset(seed=3)
+        statuses = set()
+        for _ in range(40):
+            before = base.controls(np.zeros(2))[1]  # the wheel angle applied last
+            obs, _, terminated, truncated, info = env.step(np.array([3.0, 0.7], np.float32))
+            record = info["shield"]
+            statuses.add(record["status"])
+            assert record["proposed_action"][1] == pytest.approx(before + 0.04, abs=1e-6)
+            assert float(obs[57]) * 0.7 == pytest.approx(record["action"][1], abs=1e-6)
+            if terminated or truncated:
+                break
+        assert "corrected" in statuses or "infeasible" in statuses
+    finally:
+        env.close()

@@ -46,6 +46,12 @@ class StoppedCarEnv(gym.Env):
     def world(self) -> World:
         return World(self.state.copy(), 5.0, 1.8, self._others, self._left, self._right)
 
+    def controls(self, action: np.ndarray) -> np.ndarray:
+        return action
+
+    def command(self, controls: np.ndarray) -> np.ndarray:
+        return controls
+
 
 def full_throttle(obs: np.ndarray) -> np.ndarray:
     return np.array([3.0, 0.0])
