@@ -2,8 +2,8 @@
 
 The env must expose `env.unwrapped.world() -> World` describing the scene before the step, and
 `controls(action)` / `command(controls)` translating its actions to [a_x, delta] in the
-physical units of `pabal.shield.dynamics` and back (as `pabal/OnRampMerge-v0` does). Kept apart from `pabal.shield` so that the shield itself never
-imports gymnasium.
+physical units of `pabal.shield.dynamics` and back (as `pabal/OnRampMerge-v0` does). Kept
+apart from `pabal.shield` so that the shield itself never imports gymnasium.
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ def step_info(result: ShieldResult, proposed: np.ndarray) -> dict[str, Any]:
 class ShieldWrapper(gym.Wrapper):
     """Replaces each action by the one that commands `shield.correct(world, controls).action`.
 
-    `info["shield"]` holds the step's record (see `step_info`; its actions are [a_x, delta]); when an episode ends it also
-    holds `episode_interventions` and `episode_infeasible`. `metrics()` gives the shield's
+    `info["shield"]` holds the step's record (see `step_info`; its actions are [a_x, delta]);
+    when an episode ends it also holds `episode_interventions` and `episode_infeasible`. `metrics()` gives the shield's
     cumulative `shield/*` counters and latencies for logging. Without a `shield`, it uses
     `SafetyShield(footprint=True)`: `pabal/OnRampMerge-v0` judges collisions and road
     departures on the vehicles' rectangles, which the paper's L/6 circles do not cover.
