@@ -37,8 +37,9 @@ class ShieldWrapper(gym.Wrapper):
     `info["shield"]` holds the step's record (see `step_info`; its actions are [a_x, delta]);
     when an episode ends it also holds `episode_interventions` and `episode_infeasible`.
     `metrics()` gives the shield's cumulative `shield/*` counters and latencies for logging.
-    Without a `shield`, it uses `SafetyShield(footprint=True)`: `pabal/OnRampMerge-v0` judges collisions and road
-    departures on the vehicles' rectangles, which the paper's L/6 circles do not cover.
+    Without a `shield`, it uses `SafetyShield(footprint=True)`: `pabal/OnRampMerge-v0` judges
+    collisions and road departures on the vehicles' rectangles, which the paper's L/6 circles
+    do not cover.
     """
 
     def __init__(self, env: gym.Env, shield: SafetyShield | None = None) -> None:
