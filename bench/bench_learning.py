@@ -38,6 +38,7 @@ MODES = {  # name -> --set overrides
     "1/1/2": [*ONE, "topology.learners=2", "owner.combine=sync"],  # a learner per core
     "6/4/6": [*DEFAULT, "owner.combine=sync"],
     "6/4/6-lockstep": [*DEFAULT, *LOCKSTEP, "owner.learners_per_round=6"],
+    "6/4/6-lockstep-1": [*DEFAULT, *LOCKSTEP, "owner.learners_per_round=1"],  # learner 0 alone
     "6/4/6-4-in-flight": [*DEFAULT, "owner.combine=sync", "owner.rounds_in_flight=4"],
     "6/4/6-async": [*DEFAULT, "owner.combine=async"],
 }

@@ -40,7 +40,7 @@ TRIALS_FILE, SETTINGS_FILE = "trials.jsonl", "settings.json"
 RESULTS_FILE, TABLE_FILE = "results.json", "table.md"
 # Env kwargs that change what a driver can do, taken from the policies' training: the trials
 # run every method (the rule too) in that env. Traffic and reward settings are the trials' own.
-DRIVER_KWARGS = ("steer_rate",)
+DRIVER_KWARGS = ("steer_rate", "steer_command")
 
 
 class EvalError(Exception):

@@ -194,15 +194,19 @@ def test_the_plain_progress_line_gives_the_rate_and_the_time_left(monkeypatch, c
     assert capsys.readouterr().err.strip() == "trials 120/1000, 0.7/s, 22m00s left"
 
 
-def test_the_trials_run_in_the_env_the_policies_were_trained_for(tmp_path):
-    """Policies trained with a steering-rate limit are evaluated under it, the rule too."""
-    kwargs = {"density": "medium", "safety_reward": True, "steer_rate": 0.4}
+@pytest.mark.parametrize(
+    "limit", [{"steer_rate": 0.4}, {"steer_rate": 0.4, "steer_command": "rate"}]
+)
+def test_the_trials_run_in_the_env_the_policies_were_trained_for(tmp_path, limit):
+    """Policies trained with a steering-rate limit (and turn commands) are evaluated under it,
+    the rule too."""
+    kwargs = {"density": "medium", "safety_reward": True, **limit}
     rate = {
         "safe": tiny_policy_file(tmp_path / "safe.pt", 0, kwargs),
         "nosafe": tiny_policy_file(tmp_path / "nosafe.pt", 1, {**kwargs, "safety_reward": False}),
     }
     settings = make_settings(["sdsac-0.5", "dsac-nosafe", "gap-acceptance"], "sparse", 3, rate)
-    assert settings.env_kwargs == {"steer_rate": 0.4}
+    assert settings.env_kwargs == limit
     log = TrialLog(tmp_path / "out", settings)
     run_trials(settings, 1, 1, log)
     assert {r["method"] for r in lines(tmp_path / "out" / "trials.jsonl")} == {
