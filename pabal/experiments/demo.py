@@ -52,6 +52,7 @@ SNAPSHOTS = 6
 FRAME_EVERY = 10  # steps (1 s) between the rendered frames the snapshots are chosen from
 DT = BicycleParams().dt  # s: the env's step
 ACCEL_DEADBAND = 0.05  # m/s²: smaller accelerations count as none when counting sign flips
+STEER_DEADBAND = 1e-3  # rad: smaller wheel angle changes count as none when counting reversals
 # Env settings that the demo decides, whatever the policy was trained with.
 _DEMO_KWARGS = ("density", "lane_rates", "render_mode")
 _INTERVENED = (Status.CORRECTED.value, Status.INFEASIBLE.value)
@@ -110,6 +111,23 @@ class DemoResult:
         return max((abs(math.degrees(s.applied[1])) for s in self.trace), default=0.0)
 
     @property
+    def mean_abs_steer_change_deg(self) -> float:
+        """The applied wheel angle's mean change per step, in degrees (from straight ahead, as
+        every episode starts): what a dithering wheel shows however small its angle."""
+        return math.degrees(sum(map(abs, self._steer_changes())) / max(len(self.trace), 1))
+
+    @property
+    def steer_reversals(self) -> int:
+        """Steps on which the wheel turns the other way than on the last step that turned it
+        (changes beyond STEER_DEADBAND): a wheel sawing back and forth reverses on every step."""
+        turns = [math.copysign(1, d) for d in self._steer_changes() if abs(d) > STEER_DEADBAND]
+        return sum(a != b for a, b in itertools.pairwise(turns))
+
+    def _steer_changes(self) -> list[float]:
+        angles = [0.0, *(s.applied[1] for s in self.trace)]
+        return [b - a for a, b in itertools.pairwise(angles)]
+
+    @property
     def accel_sign_flips(self) -> int:
         """Steps whose applied a_x has the opposite sign of the step before (both beyond
         ACCEL_DEADBAND): a policy that brakes and accelerates in turn flips on every step."""
@@ -131,7 +149,9 @@ class DemoResult:
             f"{self.density}, seed {self.seed}, {shield}: {self.outcome} at {self.sim_time:.1f} s "
             f"({self.steps} steps), {self.interventions} interventions "
             f"({self.infeasible} infeasible), max |front wheel angle| "
-            f"{self.max_abs_steer_deg:.1f} deg, {self.accel_sign_flips} a_x sign flips; "
+            f"{self.max_abs_steer_deg:.1f} deg (changing {self.mean_abs_steer_change_deg:.2f} deg "
+            f"per step, {self.steer_reversals} reversals), {self.accel_sign_flips} a_x sign "
+            "flips; "
             f"wrote {files}"
         )
 
@@ -403,6 +423,8 @@ def _write_json(result: DemoResult, policy: PolicyFile, distance: float) -> None
         "interventions": result.interventions,
         "infeasible": result.infeasible,
         "max_abs_steer_deg": result.max_abs_steer_deg,
+        "mean_abs_steer_change_deg": result.mean_abs_steer_change_deg,
+        "steer_reversals": result.steer_reversals,
         "accel_sign_flips": result.accel_sign_flips,
         "files": [p.name for p in result.files if p != result.trace_json],
     }

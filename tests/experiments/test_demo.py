@@ -165,7 +165,7 @@ def test_captions_name_the_actions_and_the_shield():
     assert "proposed a +1.0 m/s², δ  +2.9°" in text and "applied a +0.5 m/s², δ  -2.9°" in text
 
 
-def test_smoothness_figures_count_sign_flips_and_the_largest_wheel_angle():
+def test_smoothness_figures_count_sign_flips_reversals_and_the_largest_wheel_angle():
     def step(accel, steer):
         return StepRecord(0.0, 0.0, 0.0, 0.0, 10.0, (accel, steer), (accel, steer), "unshielded")
 
@@ -176,6 +176,9 @@ def test_smoothness_figures_count_sign_flips_and_the_largest_wheel_angle():
     result = DemoResult("sparse", 0, None, (), "success", 0.5, 5, 0, 0, (0, 0, 0, 0), *paths, trace)
     assert result.accel_sign_flips == 2  # +, -, (0.01 ignored), -, +
     assert result.max_abs_steer_deg == pytest.approx(np.degrees(0.2))
+    # the wheel from straight ahead: +0.1, -0.3, +0.2, 0, 0
+    assert result.mean_abs_steer_change_deg == pytest.approx(np.degrees(0.6 / 5))
+    assert result.steer_reversals == 2
 
 
 def test_applied_action_is_the_shields_output(shielded: tuple[DemoResult, list[ShieldResult]]):
@@ -200,6 +203,27 @@ def test_the_env_drove_the_recorded_actions(shielded: tuple[DemoResult, list[Shi
     for k, step in enumerate(result.trace):
         predicted = bicycle_step(states[k], np.array(step.applied), BicycleParams())
         np.testing.assert_allclose(predicted, states[k + 1], atol=1e-9)
+
+
+def test_a_policy_commanding_wheel_turns_is_shielded_and_recorded_in_wheel_angles(tmp_path):
+    """Trained with steer_command "rate": the demo's env takes turns, the shield and the trace
+    see wheel angles, each within a step of the limit (0.04 rad) of the last, as the env
+    applied them."""
+    limit = {"density": "medium", "steer_rate": 0.4, "steer_command": "rate"}
+    path = helpers.tiny_policy_file(tmp_path / "rate.pt", 3, limit)
+    result = run_demo(read_policy(path), density="dense", seed=0, lam=0.5, out_dir=tmp_path)
+    angles = [0.0, *(s.applied[1] for s in result.trace)]
+    assert max(abs(b - a) for a, b in itertools.pairwise(angles)) <= 0.04 + 1e-9
+    for before, step in zip(angles, result.trace, strict=False):
+        assert abs(step.proposed[1] - before) <= 0.04 + 1e-6  # a turn's angle is in reach
+    states = [np.array([s.x, s.y, s.heading, s.speed]) for s in result.trace]
+    states.append(np.array(result.final_state))
+    for k, step in enumerate(result.trace):
+        predicted = bicycle_step(states[k], np.array(step.applied), BicycleParams())
+        np.testing.assert_allclose(predicted, states[k + 1], atol=1e-6)
+    summary = json.loads((tmp_path / "demo-dense.json").read_text())["summary"]
+    assert summary["steer_reversals"] == result.steer_reversals
+    assert summary["mean_abs_steer_change_deg"] <= np.degrees(0.04)
 
 
 def test_no_shield_records_no_interventions(policy_path: Path, tmp_path: Path):
