@@ -186,6 +186,20 @@ def run(args: argparse.Namespace) -> int:
     info = read_policy(out).trained
     print(
         f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) and {out.with_suffix('.json')}: "
-        f"run {info['run']}, {info['updates']} updates, {info['env_steps']} env steps"
+        f"run {info['run']}, {_provenance(info)}"
     )
     return 0
+
+
+def _provenance(info: dict[str, Any]) -> str:
+    """Which policy of the run this is: the latest, or the validation best of a longer run."""
+    trained = f"{info['trained_updates']} updates and {info['env_steps']} env steps trained"
+    if info.get("selected") is None:
+        return f"the policy after {trained}"
+    chosen = info["selected"]
+    on = (
+        f"{chosen['success_rate']:.0%} success"
+        if chosen["outcomes"]
+        else f"score {chosen['score']:.1f}"
+    )
+    return f"the validation best ({on}) at {info['updates']} updates, of {trained}"

@@ -64,7 +64,10 @@ def test_export_from_a_run_directory(tiny, tmp_path, capsys):
     trainer.close()
     out = tmp_path / "policy.pt"
     assert main(["export", str(cfg.run.dir / cfg.run.name), str(out)]) == 0
-    assert "wrote" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert (
+        f"the policy after {summary.updates} updates and {summary.env_steps} env steps" in printed
+    )
     loaded = read_policy(out)
     want = trainer.model.flat["policy"].data.detach()
     got = torch.nn.utils.parameters_to_vector(loaded.policy.parameters())
@@ -119,6 +122,11 @@ def test_export_best_takes_the_validation_best(tiny, tmp_path, capsys):
     assert best["score"] == max(scores)  # Pendulum has no outcomes: the score decides
     out = tmp_path / "best.pt"
     assert main(["export", str(run_dir.root), str(out), "--best"]) == 0
+    # which checkpoint it is, and that the env steps are the whole run's, not the policy's
+    assert (
+        f"the validation best (score {max(scores):.1f}) at {best['version']} updates, "
+        f"of {summary.updates} updates" in capsys.readouterr().out
+    )
     loaded = read_policy(out)
     got = torch.nn.utils.parameters_to_vector(loaded.policy.parameters())
     assert torch.equal(got, best["policy"])
