@@ -124,8 +124,8 @@ def test_export_best_takes_the_validation_best(tiny, tmp_path, capsys):
     assert main(["export", str(run_dir.root), str(out), "--best"]) == 0
     # which checkpoint it is, and that the env steps are the whole run's, not the policy's
     assert (
-        f"the validation best (score {max(scores):.1f}) at {best['version']} updates, "
-        f"of {summary.updates} updates" in capsys.readouterr().out
+        f"the validation best (0% success, score {max(scores):.1f}) at {best['version']} "
+        f"updates, of {summary.updates} updates" in capsys.readouterr().out
     )
     loaded = read_policy(out)
     got = torch.nn.utils.parameters_to_vector(loaded.policy.parameters())
