@@ -197,9 +197,5 @@ def _provenance(info: dict[str, Any]) -> str:
     if info.get("selected") is None:
         return f"the policy after {trained}"
     chosen = info["selected"]
-    on = (
-        f"{chosen['success_rate']:.0%} success"
-        if chosen["outcomes"]
-        else f"score {chosen['score']:.1f}"
-    )
+    on = f"{chosen['success_rate']:.0%} success, score {chosen['score']:.1f}"
     return f"the validation best ({on}) at {info['updates']} updates, of {trained}"
