@@ -94,8 +94,10 @@ def test_every_role_survives(tmp_path, fault):
 
 
 def test_a_hung_owner_is_replaced_and_the_run_reaches_its_budget(tmp_path):
+    # A budget far beyond the 60 updates the hang waits for: seeing all five roles' heartbeats
+    # can take a few probes, and the owner must still be running when it is stopped.
     path, endpoint = cluster_file(
-        tmp_path, updates=600, cluster={"heartbeat_timeout_s": HEARTBEAT_TIMEOUT_S}
+        tmp_path, updates=3000, cluster={"heartbeat_timeout_s": HEARTBEAT_TIMEOUT_S}
     )
     proc = launch(path)
     try:
@@ -110,4 +112,4 @@ def test_a_hung_owner_is_replaced_and_the_run_reaches_its_budget(tmp_path):
     log = (root / "train.log").read_text()
     assert "owner:0 sent no heartbeat for" in log and "owner:0 restarted (1)" in log
     assert "budget reached" in log
-    assert load_latest(root / "checkpoints")["owner"]["version"] >= 600
+    assert load_latest(root / "checkpoints")["owner"]["version"] >= 3000
