@@ -34,7 +34,7 @@ def run_setting(job: tuple[str, float, int, int, str]) -> tuple[str, collections
     lookahead = () if name == "none" else tuple(float(t) for t in name.split(","))
     env = gym.make(pabal.env.ENV_ID, density="medium")
     shield = SafetyShield(lam=lam, footprint=True, lookahead=lookahead)
-    driver = PolicyDriver(read_policy(Path(policy)), shield)
+    driver = PolicyDriver(read_policy(Path(policy)), shield, env.unwrapped.controls)
     counts: collections.Counter = collections.Counter()
     for seed in range(first, first + trials):
         counts[run_trial(env, driver, name, seed).outcome] += 1

@@ -50,16 +50,15 @@ class Driver(Protocol):
 class PolicyDriver:
     """A trained policy's mean action, through the shield when there is one (Algorithm 1):
     what Table 3's trials and the demonstrations drive with. `controls` maps the policy's
-    action to [a_x, delta] (the env's `controls`, for a policy that commands wheel turns)."""
+    action to [a_x, delta]: the env's `controls` (a policy may command wheel turns)."""
 
     def __init__(
         self,
         policy: PolicyFile,
         shield: SafetyShield | None,
-        controls: Callable[[np.ndarray], np.ndarray] | None = None,
+        controls: Callable[[np.ndarray], np.ndarray],
     ) -> None:
-        self.policy, self.shield = policy, shield
-        self.controls = controls or (lambda action: action)
+        self.policy, self.shield, self.controls = policy, shield, controls
 
     def reset(self) -> None:
         pass
