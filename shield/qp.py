@@ -11,7 +11,12 @@ min 1/2 x'Px + q'x  s.t.  Ax + s = b, s in the nonnegative cone, with x = [z, t]
     -t <= 0
 
 (u written as z / sqrt(w)) and P = diag(2, 2, 0), q = [-2 sqrt(w) u*, rho], so the objective
-is sum_m w_m (u_m - u*_m)^2 + rho t up to a constant."""
+is sum_m w_m (u_m - u*_m)^2 + rho t up to a constant.
+
+Clarabel equilibrates the data it is set up with and keeps that scaling through later updates,
+so each solver is set up from a fixed stand-in problem of its size (unit Jacobian entries) and
+only then given real data: an answer depends on its own problem alone, not on which scene
+happened to create the solver."""
 
 from __future__ import annotations
 
@@ -60,19 +65,25 @@ class QpSolver:
         b[:m] = jac @ u_k - g - self._tightening
         b[m : m + 2] = scale * high
         b[m + 2 : m + 4] = -scale * low
-        if cached:
-            solver = cached[0]
-            solver.update(q=self._q, A=a_data, b=b)
-        else:
-            a = sparse.csc_matrix((a_data, *_structure(m)), shape=(m + N_FIXED_ROWS, 3))
-            cones = [clarabel.NonnegativeConeT(m + N_FIXED_ROWS)]
-            solver = clarabel.DefaultSolver(self._p, self._q, a, b, cones, self._settings)
-            self._cache[m] = (solver, a_data, b)
+        solver = cached[0] if cached else self._new_solver(m, a_data, b)
+        solver.update(q=self._q, A=a_data, b=b)
         solution = solver.solve()
         x = solution.x
         if solution.status not in _USABLE or not all(map(math.isfinite, x)):
             return None
         return np.array(x[:2]) / scale, max(x[2], 0.0)
+
+    def _new_solver(self, m: int, a_data: np.ndarray, b: np.ndarray) -> clarabel.DefaultSolver:
+        """A solver for m rows, equilibrated on the stand-in problem, cached with the buffers."""
+        stand_in_a, stand_in_b = _constant_parts(m)
+        stand_in_a[:m] = stand_in_a[m + 2 : 2 * m + 2] = 1.0
+        stand_in_b[: m + 4] = 1.0
+        a = sparse.csc_matrix((stand_in_a, *_structure(m)), shape=(m + N_FIXED_ROWS, 3))
+        q = np.array([0.0, 0.0, self._q[2]])
+        cones = [clarabel.NonnegativeConeT(m + N_FIXED_ROWS)]
+        solver = clarabel.DefaultSolver(self._p, q, a, stand_in_b, cones, self._settings)
+        self._cache[m] = (solver, a_data, b)
+        return solver
 
 
 def _constant_parts(m: int) -> tuple[np.ndarray, np.ndarray]:

@@ -129,6 +129,40 @@ def test_pruned_rows_cannot_bind_in_the_qp(seed, u):
         np.testing.assert_allclose(pruned[0], full[0], atol=1e-4)
 
 
+def _linearised(seed: int, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    world = random_scene(seed, 6, False)
+    road = RoadEdges.build(world.left_edge, world.right_edge)
+    g, jac = BarrierModel.build(world, road, 0.5, CircleCover(), 3.0).linearise(u * [3.0, 0.7])
+    return g, jac * [3.0, 0.7]
+
+
+def test_a_qp_answer_does_not_depend_on_the_problem_before():
+    """The same QP gets bit for bit the same answer from a fresh solver and from one that has
+    solved another problem of its size first (Clarabel keeps the scaling it was set up with)."""
+    u, low, high = np.zeros(2), -np.ones(2), np.ones(2)
+    u_star, weight = np.array([0.3, -0.2]), np.array([0.2, 1.0])
+    first, second = _linearised(1, u), _linearised(2, u)
+    assert len(first[0]) == len(second[0])
+    used = QpSolver(1e4, 1e-5)
+    used.solve(u_star, weight, u, *first, low, high)
+    after = used.solve(u_star, weight, u, *second, low, high)
+    alone = QpSolver(1e4, 1e-5).solve(u_star, weight, u, *second, low, high)
+    np.testing.assert_array_equal(after[0], alone[0])
+    assert after[1] == alone[1]
+
+
+def test_corrections_do_not_depend_on_the_order_of_the_scenes():
+    """One shield correcting scenes forward and another in reverse give identical answers."""
+    scenes = [(random_scene(seed, 8, seed % 2 == 1), np.array([2.0, 0.3])) for seed in range(24)]
+    shield, reverse_shield = SafetyShield(), SafetyShield()
+    forward = [shield.correct(*scene) for scene in scenes]
+    reverse = [reverse_shield.correct(*scene) for scene in scenes[::-1]][::-1]
+    assert sum(r.status is not Status.UNCHANGED for r in forward) >= 5
+    for a, b in zip(forward, reverse, strict=True):
+        assert a.status is b.status
+        np.testing.assert_array_equal(a.action, b.action)
+
+
 def test_out_of_bounds_action_is_brought_into_the_box():
     left = np.array([[-100.0, 5.0], [100.0, 5.0]])
     right = np.array([[-100.0, -5.0], [100.0, -5.0]])
