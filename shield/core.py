@@ -26,6 +26,12 @@ ACTIVE_TOL = 1e-4
 PRUNE_TOL = 1e-4
 # The SQP stops after a step shorter than this (in box fractions) to a feasible point.
 STEP_TOL = 1e-2
+# A step to a feasible point that lowers the merit by less than this share of it ends the SQP.
+MERIT_TOL = 1e-4
+# A QP's answer this near (box fractions) to its linearisation point is no move at all.
+MIN_STEP = 1e-6
+# A QP's slack above this (m) means it needed one: more than the solver's own tolerance.
+SLACK_NEEDED = 1e-6
 # Initial half-width of the SQP's box trust region, in box fractions (the box is [-1, 1]^2).
 TRUST_RADIUS = 1.0
 # The SQP from a* hands over to the grid scan once one of its QPs needs more slack than this
@@ -313,16 +319,25 @@ class SafetyShield:
             if slack > give_up:
                 return iteration
             predicted = merit - (target.dist(trial) + SLACK_PENALTY * slack)
-            if predicted <= 1e-12 * max(merit, 1.0):
+            step = float(np.max(np.abs(trial - u)))
+            # No decrease the QP can resolve, or no move beyond its precision (as at a corner).
+            if predicted <= 1e-12 * max(merit, 1.0) or step < MIN_STEP:
                 return iteration
             g_trial, jac_trial = model.linearise(self._to_action(trial))
             merit_trial = self._offer(best, target, trial, g_trial)
-            step = float(np.max(np.abs(trial - u)))
-            if merit - merit_trial >= 0.1 * predicted:
+            decrease = merit - merit_trial
+            if decrease >= 0.1 * predicted:
                 u, g, jac, merit = trial, g_trial, jac_trial, merit_trial
+                feasible = g.max(initial=-np.inf) <= 0.0
                 # Near a solution the steps shrink quadratically: after a short step to a
-                # feasible point, the next one would not move the action noticeably.
-                if step < STEP_TOL and g.max(initial=-np.inf) <= 0.0:
+                # feasible point, or one the trust region did not cut short whose QP needed
+                # slack (no action near meets the linearised rows: a least violation is being
+                # refined), the next one would not move the action noticeably. A feasible
+                # step that barely lowered the merit moved along a direction it does not weigh.
+                if (feasible and decrease < MERIT_TOL * merit) or (
+                    step < STEP_TOL
+                    and (feasible or (slack > SLACK_NEEDED and step < 0.99 * radius))
+                ):
                     return iteration
                 radius = min(2.0 * radius, 2.0) if step >= 0.99 * radius else radius
             else:

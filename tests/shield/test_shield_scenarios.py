@@ -74,6 +74,20 @@ def test_the_solve_from_a_star_hands_over_once_its_qp_needs_slack(monkeypatch):
     np.testing.assert_allclose(result.action, persisting.action, atol=1e-6)
 
 
+def test_a_least_violation_ends_its_sqp_once_the_steps_stop_moving_it(monkeypatch):
+    """No action is safe: the SQP refining the least violating action stops after a short step
+    instead of running to its iteration cap, within 1e-4 m of the violation the cap reaches."""
+    world = single_lane_with_stopped_car(gap=2.0, speed=20.0)
+    action = np.array([1.0, 0.0])
+    result = SafetyShield(0.5).correct(world, action)
+    for name in ("STEP_TOL", "MERIT_TOL", "MIN_STEP"):
+        monkeypatch.setattr(shield_core, name, 0.0)
+    capped = SafetyShield(0.5).correct(world, action)
+    assert result.status is capped.status is Status.INFEASIBLE
+    assert result.iterations <= 3 < capped.iterations
+    assert result.max_violation == pytest.approx(capped.max_violation, abs=1e-4)
+
+
 def test_drifting_toward_the_road_edge_steers_back():
     left, right = straight_road(5.0)
     # 1 m from the right edge, heading 0.15 rad into it at 15 m/s.
