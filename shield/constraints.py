@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from pabal.shield.dynamics import BicycleParams, bicycle_jacobian, bicycle_step, bicycle_step_batch
@@ -19,6 +20,7 @@ from pabal.shield.geometry import (
     CircleCover,
     RoadEdges,
     circle_centres,
+    signed_distance,
 )
 from pabal.shield.world import (
     OTHER_LENGTH,
@@ -135,33 +137,55 @@ class BarrierModel:
         """g(a) for every constraint and its Jacobian dg/da (rows, 2) at one action."""
         nxt = bicycle_step(self.state, action, self.params)
         jac = bicycle_jacobian(self.state, action, self.params)
-        heading = np.exp(1j * nxt[2])
-        arm = self.offsets + self.taus[:, None] * nxt[3]  # (K, 6)
-        ego = complex(nxt[0], nxt[1]) + arm * heading  # (K, 6)
-        # d c_i / d a = d(x + iy) / d a + arm_i * i e^{i phi} d phi / d a
-        #             + tau e^{i phi} d v / d a, (K, 6, 2)
-        dego = (
-            (jac[0] + 1j * jac[1])
-            + arm[..., None] * (1j * heading) * jac[2]
-            + self.taus[:, None, None] * heading * jac[3]
-        )
-        diff = ego[:, :, None] - self.others[:, None, :]  # (K, 6, 6N)
-        dist = np.abs(diff)
-        # d h / d c_i = -(c_i - c_j) / |c_i - c_j| for Eq. (14); chain rule
-        # d h / d a = Re(conj(d h / d c) d c / d a).
-        dh = diff / -np.maximum(dist, 1e-12)
-        jac_veh = _re_conj_dot(dh[..., None], dego[:, :, None, :])  # (K, 6, 6N, 2)
-        # Eq. (15): d h / d c_i = -d sd_k / d c_i, at the next step only.
-        sd, grad = self.edges.signed_distance(ego[0])  # (6, 2)
-        jac_road = _re_conj_dot(-grad[..., None], dego[0][:, None, :])  # (6, 2, 2)
-        g = np.concatenate([(self.pair_radius - dist).ravel(), (self.radius - sd).ravel()])
-        jac_all = np.concatenate([jac_veh.reshape(-1, 2), jac_road.reshape(-1, 2)])
-        return g - self.bound, jac_all
+        model = (self.offsets, self.taus, self.others, self.pair_radius, self.radius, self.bound)
+        return _linearise(nxt, jac, *model, *self.edges.kernel_args())
 
 
-def _re_conj_dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Re(conj(u) v) of plane vectors held as complex numbers, broadcast."""
-    return u.real * v.real + u.imag * v.imag
+@numba.njit(cache=True)
+def _linearise(nxt, jac, offsets, taus, others, pair_radius, radius, bound, *edges):
+    """`BarrierModel.linearise` after the step: rows in the module's order.
+
+    Ego circle i at look-ahead tau_k is c = (x' + iy') + arm e^{i phi'}, arm = offset_i + tau_k v',
+    so d c / d a = d(x' + iy') / d a + arm i e^{i phi'} d phi' / d a + tau_k e^{i phi'} d v' / d a;
+    for Eq. (14) d h / d c = -(c - c_j) / |c - c_j|, for Eq. (15) -d sd / d c (next step only),
+    and d h / d a = Re(conj(d h / d c) d c / d a).
+    """
+    n_taus, n_others = len(taus), others.shape[1]
+    n_veh = n_taus * len(offsets) * n_others
+    g, out = np.empty(n_veh + 2 * len(offsets)), np.empty((n_veh + 2 * len(offsets), 2))
+    heading = np.exp(1j * nxt[2])
+    ego_now, dego_now = (
+        np.empty(len(offsets), np.complex128),
+        np.empty((len(offsets), 2), np.complex128),
+    )
+    d = np.empty(2, np.complex128)
+    for k in range(n_taus):
+        for i in range(len(offsets)):
+            arm = offsets[i] + taus[k] * nxt[3]
+            ego = complex(nxt[0], nxt[1]) + arm * heading
+            for m in range(2):
+                d[m] = complex(jac[0, m], jac[1, m]) + arm * (1j * heading) * jac[2, m]
+                d[m] += taus[k] * heading * jac[3, m]
+            if k == 0:
+                ego_now[i], dego_now[i] = ego, d
+            for j in range(n_others):
+                row = (k * len(offsets) + i) * n_others + j
+                diff = ego - others[k, j]
+                dist = abs(diff)
+                dh = diff / -max(dist, 1e-12)
+                g[row] = pair_radius[j] - dist - bound[row]
+                for m in range(2):
+                    out[row, m] = dh.real * d[m].real + dh.imag * d[m].imag
+    sd, grad = signed_distance(ego_now, *edges)
+    for i in range(len(offsets)):
+        for e in range(2):
+            row = n_veh + 2 * i + e
+            g[row] = radius - sd[i, e] - bound[row]
+            for m in range(2):
+                out[row, m] = -(
+                    grad[i, e].real * dego_now[i, m].real + grad[i, e].imag * dego_now[i, m].imag
+                )
+    return g, out
 
 
 def _h(

@@ -1,13 +1,15 @@
-"""Circle cover of a vehicle and signed distance to a road-edge polyline, vectorised in numpy.
+"""Circle cover of a vehicle and signed distance to a road-edge polyline.
 
-Points of the plane are complex numbers x + iy: one array per point set instead of two, which
-halves the number of numpy calls on these small arrays, where call overhead dominates.
+Points of the plane are complex numbers x + iy. The distance loops are compiled with numba:
+on the handful of points and segments near the ego, numpy's per-call overhead, not the
+arithmetic, was most of the shield's time.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 N_CIRCLES = 6
@@ -53,7 +55,7 @@ class RoadEdges:
     t_low: np.ndarray  # (S,) lower clamp of the projection parameter (-inf on an edge's first)
     t_high: np.ndarray  # (S,) upper clamp (+inf on an edge's last)
     normals: np.ndarray  # (3, S) inward unit normals: start vertex, segment, end vertex
-    other_edge: np.ndarray  # (2, S) 0 on the segments of edge k (0 left, 1 right), inf elsewhere
+    edge: np.ndarray  # (S,) int64 edge of each segment: 0 left, 1 right
     lines: bool  # one segment per edge, holding the nearest point of every point asked about
 
     @classmethod
@@ -93,7 +95,7 @@ class RoadEdges:
             t_low=np.where(first, -np.inf, 0.0),
             t_high=np.where(last, np.inf, 1.0),
             normals=np.stack([at_start / np.abs(at_start), normal, at_end / np.abs(at_end)]),
-            other_edge=np.where(seg_edge[None, :] == np.arange(2)[:, None], 0.0, np.inf),
+            edge=seg_edge.astype(np.int64),
             lines=len(direction) == 2,  # each edge a single segment, so an infinite line
         )
 
@@ -102,8 +104,7 @@ class RoadEdges:
         `centre`. Exact: a segment farther than d(centre) + 2 reach never can."""
         if self.lines:
             return self
-        dist = np.sqrt(self._distances2(np.array([centre]))[2][0])  # (2, S)
-        keep = np.any(dist <= dist.min(axis=1, keepdims=True) + 2.0 * reach + 1e-9, axis=0)
+        keep = _near(centre, reach, *self._segments())
         # With one segment left per edge, the nearest point of any point within reach is inside
         # that segment (an end vertex would be as near to the dropped neighbour): a line.
         lines = int(keep.sum()) == 2
@@ -114,39 +115,81 @@ class RoadEdges:
             t_low=self.t_low[keep],
             t_high=self.t_high[keep],
             normals=self.normals[:, keep],
-            other_edge=self.other_edge[:, keep],
+            edge=self.edge[keep],
             lines=lines,
         )
 
     def signed_distance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Signed distances (P, 2) of points (P,) to the (left, right) edge, positive inside the
         road, and their gradients (P, 2) with respect to the points, as x + iy."""
-        if self.lines:
-            normal = self.normals[1]
-            sd = _dot(points[:, None] - self.start, normal)
-            return sd, np.broadcast_to(normal, sd.shape)
-        t, offset, d2 = self._distances2(points)
-        seg = np.argmin(d2, axis=2)  # (P, 2) nearest segment of each edge
-        rows = np.arange(len(points))[:, None]
-        t_near, offset = t[rows, seg], offset[rows, seg]  # (P, 2)
-        # Pseudo-normal of the start vertex, the segment's normal, or that of the end vertex.
-        normal = self.normals[(t_near > 0.0).astype(np.intp) + (t_near >= 1.0), seg]
-        dist = np.abs(offset)
-        sign = np.where(_dot(offset, normal) >= 0.0, 1.0, -1.0)
-        on_edge = dist <= 1e-12
-        grad = np.where(on_edge, normal, offset * (sign / np.where(on_edge, 1.0, dist)))
-        return sign * dist, grad
+        return signed_distance(np.ascontiguousarray(points, np.complex128), *self.kernel_args())
 
-    def _distances2(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Projection parameters (P, S), point minus nearest point (P, S), and the squared
-        distances (P, 2, S) to each segment, inf for the other edge's segments."""
-        rel = points[:, None] - self.start
-        t = np.minimum(np.maximum((rel * self.projector).real, self.t_low), self.t_high)
-        offset = rel - t * self.direction
-        d2 = offset.real * offset.real + offset.imag * offset.imag
-        return t, offset, d2[:, None, :] + self.other_edge
+    def kernel_args(self) -> tuple:
+        """The arrays `signed_distance` (the compiled function) takes after the points."""
+        return (*self._segments(), self.normals, self.lines)
+
+    def _segments(self) -> tuple[np.ndarray, ...]:
+        return self.start, self.direction, self.projector, self.t_low, self.t_high, self.edge
 
 
-def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Dot product of plane vectors held as complex numbers, Re(conj(u) v)."""
-    return u.real * v.real + u.imag * v.imag
+@numba.njit(cache=True)
+def signed_distance(points, start, direction, projector, t_low, t_high, edge, normals, lines):
+    """`RoadEdges.signed_distance` over its arrays: per point and edge the nearest segment
+    (the first of equals), the distance signed by the pseudo-normal there (its start vertex's,
+    its own or its end vertex's), and the gradient (the normal on the edge itself)."""
+    sd = np.empty((len(points), 2))
+    grad = np.empty((len(points), 2), np.complex128)
+    for p in range(len(points)):
+        if lines:  # one segment per edge, left first: signed distance to a line
+            for e in range(2):
+                rel = points[p] - start[e]
+                sd[p, e] = rel.real * normals[1, e].real + rel.imag * normals[1, e].imag
+                grad[p, e] = normals[1, e]
+            continue
+        best = np.full(2, np.inf)
+        near_t, near_offset, near_seg = (
+            np.zeros(2),
+            np.zeros(2, np.complex128),
+            np.zeros(2, np.int64),
+        )
+        for k in range(len(start)):
+            t, offset, d2 = _to_segment(
+                points[p], start[k], direction[k], projector[k], t_low[k], t_high[k]
+            )
+            if d2 < best[edge[k]]:
+                e = edge[k]
+                best[e], near_t[e], near_offset[e], near_seg[e] = d2, t, offset, k
+        for e in range(2):
+            t, offset = near_t[e], near_offset[e]
+            normal = normals[(1 if t > 0.0 else 0) + (1 if t >= 1.0 else 0), near_seg[e]]
+            dist = abs(offset)
+            sign = 1.0 if offset.real * normal.real + offset.imag * normal.imag >= 0.0 else -1.0
+            sd[p, e] = sign * dist
+            grad[p, e] = normal if dist <= 1e-12 else offset * (sign / dist)
+    return sd, grad
+
+
+@numba.njit(cache=True)
+def _to_segment(z, start, direction, projector, t_low, t_high):
+    """Projection parameter of z on a segment (clamped), z minus the nearest point, and the
+    squared distance."""
+    rel = z - start
+    t = min(max((rel * projector).real, t_low), t_high)
+    offset = rel - t * direction
+    return t, offset, offset.real * offset.real + offset.imag * offset.imag
+
+
+@numba.njit(cache=True)
+def _near(centre, reach, start, direction, projector, t_low, t_high, edge):
+    """Segments within 2 reach (+1e-9) of the nearest distance from `centre` to their edge."""
+    dist = np.empty(len(start))
+    nearest = np.full(2, np.inf)
+    for k in range(len(start)):
+        dist[k] = np.sqrt(
+            _to_segment(centre, start[k], direction[k], projector[k], t_low[k], t_high[k])[2]
+        )
+        nearest[edge[k]] = min(nearest[edge[k]], dist[k])
+    keep = np.empty(len(start), np.bool_)
+    for k in range(len(start)):
+        keep[k] = dist[k] <= nearest[edge[k]] + 2.0 * reach + 1e-9
+    return keep
