@@ -121,17 +121,8 @@ class BarrierModel:
         in the box, so the maximum is exact whenever it is positive, and its sign always is.
         """
         states = bicycle_step_batch(self.state, actions, self.params)
-        centre = states[:, 0] + 1j * states[:, 1]
-        arm = self.offsets + self.taus[:, None, None] * states[:, 3, None]  # (K, G, 6)
-        ego = centre[:, None] + arm * np.exp(1j * states[:, 2])[:, None]  # (K, G, 6)
-        per_block = max(N_CIRCLES * len(self.pair_radius), 1)
-        k, rest = np.divmod(self.reachable, per_block)
-        i, j = np.divmod(rest, max(len(self.pair_radius), 1))
-        g_veh = self.pair_radius[j] - np.abs(ego[k, :, i].T - self.others[k, j])  # (G, P)
-        g_veh -= self.bound[self.reachable]
-        sd = self.edges.signed_distance(ego[0].ravel())[0].reshape(len(actions), -1)
-        g_road = self.radius - sd - self.bound[self.n_vehicle_rows :]
-        return np.maximum(g_veh.max(axis=1, initial=-np.inf), g_road.max(axis=1))
+        model = (self.offsets, self.taus, self.others, self.pair_radius, self.radius, self.bound)
+        return _max_violation(states, self.reachable, *model, *self.edges.kernel_args())
 
     def linearise(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """g(a) for every constraint and its Jacobian dg/da (rows, 2) at one action."""
@@ -171,7 +162,7 @@ def _linearise(nxt, jac, offsets, taus, others, pair_radius, radius, bound, *edg
             for j in range(n_others):
                 row = (k * len(offsets) + i) * n_others + j
                 diff = ego - others[k, j]
-                dist = abs(diff)
+                dist = np.sqrt(diff.real * diff.real + diff.imag * diff.imag)
                 dh = diff / -max(dist, 1e-12)
                 g[row] = pair_radius[j] - dist - bound[row]
                 for m in range(2):
@@ -186,6 +177,33 @@ def _linearise(nxt, jac, offsets, taus, others, pair_radius, radius, bound, *edg
                     grad[i, e].real * dego_now[i, m].real + grad[i, e].imag * dego_now[i, m].imag
                 )
     return g, out
+
+
+@numba.njit(cache=True)
+def _max_violation(states, rows, offsets, taus, others, pair_radius, radius, bound, *edges):
+    """`BarrierModel.max_violation_batch` after the steps: per next state, the largest of the
+    vehicle rows `rows` and the road rows."""
+    n_others = others.shape[1]
+    n_veh = len(taus) * len(offsets) * n_others
+    worst = np.full(len(states), -np.inf)
+    ego_now = np.empty(len(offsets), np.complex128)
+    per_circle = max(n_others, 1)
+    block, rest = np.divmod(rows, len(offsets) * per_circle)
+    circle, other = np.divmod(rest, per_circle)
+    for a in range(len(states)):
+        centre, heading = complex(states[a, 0], states[a, 1]), np.exp(1j * states[a, 2])
+        for r in range(len(rows)):
+            k, i, j, row = block[r], circle[r], other[r], rows[r]
+            diff = centre + (offsets[i] + taus[k] * states[a, 3]) * heading - others[k, j]
+            dist = np.sqrt(diff.real * diff.real + diff.imag * diff.imag)
+            worst[a] = max(worst[a], pair_radius[j] - dist - bound[row])
+        for i in range(len(offsets)):
+            ego_now[i] = centre + (offsets[i] + taus[0] * states[a, 3]) * heading
+        sd = signed_distance(ego_now, *edges)[0]
+        for i in range(len(offsets)):
+            for e in range(2):
+                worst[a] = max(worst[a], radius - sd[i, e] - bound[n_veh + 2 * i + e])
+    return worst
 
 
 def _h(

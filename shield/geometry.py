@@ -134,39 +134,38 @@ class RoadEdges:
 
 @numba.njit(cache=True)
 def signed_distance(points, start, direction, projector, t_low, t_high, edge, normals, lines):
-    """`RoadEdges.signed_distance` over its arrays: per point and edge the nearest segment
-    (the first of equals), the distance signed by the pseudo-normal there (its start vertex's,
-    its own or its end vertex's), and the gradient (the normal on the edge itself)."""
+    """`RoadEdges.signed_distance` over its arrays."""
     sd = np.empty((len(points), 2))
     grad = np.empty((len(points), 2), np.complex128)
     for p in range(len(points)):
-        if lines:  # one segment per edge, left first: signed distance to a line
-            for e in range(2):
+        for e in range(2):
+            if lines:  # one segment per edge, left first: signed distance to a line
                 rel = points[p] - start[e]
                 sd[p, e] = rel.real * normals[1, e].real + rel.imag * normals[1, e].imag
                 grad[p, e] = normals[1, e]
-            continue
-        best = np.full(2, np.inf)
-        near_t, near_offset, near_seg = (
-            np.zeros(2),
-            np.zeros(2, np.complex128),
-            np.zeros(2, np.int64),
-        )
-        for k in range(len(start)):
-            t, offset, d2 = _to_segment(
-                points[p], start[k], direction[k], projector[k], t_low[k], t_high[k]
-            )
-            if d2 < best[edge[k]]:
-                e = edge[k]
-                best[e], near_t[e], near_offset[e], near_seg[e] = d2, t, offset, k
-        for e in range(2):
-            t, offset = near_t[e], near_offset[e]
-            normal = normals[(1 if t > 0.0 else 0) + (1 if t >= 1.0 else 0), near_seg[e]]
-            dist = abs(offset)
-            sign = 1.0 if offset.real * normal.real + offset.imag * normal.imag >= 0.0 else -1.0
-            sd[p, e] = sign * dist
-            grad[p, e] = normal if dist <= 1e-12 else offset * (sign / dist)
+            else:
+                segments = (start, direction, projector, t_low, t_high, edge, normals)
+                sd[p, e], grad[p, e] = _edge_distance(points[p], e, *segments)
     return sd, grad
+
+
+@numba.njit(cache=True)
+def _edge_distance(z, e, start, direction, projector, t_low, t_high, edge, normals):
+    """Signed distance of z to edge e and its gradient: the nearest of the edge's segments
+    (the first of equals), signed by the pseudo-normal there (its start vertex's, its own or
+    its end vertex's); the gradient is that normal on the edge itself."""
+    best, t, offset, seg = np.inf, 0.0, 0j, 0
+    for k in range(len(start)):
+        if edge[k] == e:
+            t_k, offset_k, d2 = _to_segment(
+                z, start[k], direction[k], projector[k], t_low[k], t_high[k]
+            )
+            if d2 < best:
+                best, t, offset, seg = d2, t_k, offset_k, k
+    normal = normals[(1 if t > 0.0 else 0) + (1 if t >= 1.0 else 0), seg]
+    dist = np.sqrt(best)
+    sign = 1.0 if offset.real * normal.real + offset.imag * normal.imag >= 0.0 else -1.0
+    return sign * dist, normal if dist <= 1e-12 else offset * (sign / dist)
 
 
 @numba.njit(cache=True)
