@@ -1,7 +1,7 @@
 """Latency of the safety shield with 8 surrounding vehicles (300 constraints), against cvxpy.
 
 Usage: python bench/bench_shield.py [--scenes 2000] [--cvxpy-scenes 200] [--repeats 5]
-                                    [--curved] [--seed 0] [--tight 0]
+                                    [--curved] [--seed 0] [--tight 0] [--far 0]
 
 Scenes: a three-lane highway (lanes 3.75 m, edge points every 5 m), straight, or with
 --curved an arc of 300 m radius, with the ego in a random lane and the paper's 8 neighbours
@@ -9,9 +9,10 @@ Scenes: a three-lane highway (lanes 3.75 m, edge points every 5 m), straight, or
 lane, wrapped into the road when the ego is in an outer lane), random gaps and speeds, and a
 random policy action a* in the bounds; with --tight F a share F of the scenes puts the
 leader in the ego's lane 0.2-2 m ahead and slower, so that no action meets the barrier (the
-infeasible case). The same correction (the same SQP, starts and stopping
-rule) is timed in four ways, each call the best of --repeats runs to keep other processes on
-this shared machine out of the figures:
+infeasible case); with --far F a share F puts every neighbour 40-80 m away, beyond anything
+one step can reach ("nothing near", the cheap case). The same correction (the same SQP,
+starts and stopping rule) is timed in four ways, each call the best of --repeats runs to keep
+other processes on this shared machine out of the figures:
 
     shield                `SafetyShield.correct` as shipped (rows that cannot bind pruned)
     shield, no pruning    every QP carries all 300 constraint rows, still Clarabel directly
@@ -21,7 +22,8 @@ this shared machine out of the figures:
 
 Percentiles are over the calls that needed a correction (status corrected or infeasible), the
 part a 1 ms budget is about, and over all calls; for the shipped shield and its look-ahead also
-per status of the answer (unchanged, corrected, infeasible).
+per status of the answer (unchanged, corrected, infeasible) and per kind of scene (random,
+tight, far).
 """
 
 from __future__ import annotations
@@ -43,11 +45,11 @@ CURVE_RADIUS = 300.0
 
 
 def make_scene(
-    rng: np.random.Generator, curved: bool = False, tight: bool = False
+    rng: np.random.Generator, curved: bool = False, tight: bool = False, far: bool = False
 ) -> tuple[World, np.ndarray]:
     """One random highway scene with 8 neighbours and a random action in the bounds; `tight`:
     the leader in the ego's lane 0.2-2 m ahead and 5-15 m/s slower, which no action can
-    keep clear of in one step (the infeasible case)."""
+    keep clear of in one step (the infeasible case); `far`: every neighbour 40-80 m away."""
     lane = int(rng.integers(N_LANES))
     ego_v = rng.uniform(12.0, 30.0)
     ego = np.array(
@@ -61,6 +63,8 @@ def make_scene(
         if len(others) >= 6:
             gap += 25.0
         v = max(ego_v + rng.normal(0.0, 4.0), 0.0)
+        if far:
+            gap = rng.uniform(40.0, 80.0)
         if tight and not others:  # the first row is the leader in the ego's lane
             gap, v = rng.uniform(0.2, 2.0), max(ego_v - rng.uniform(5.0, 15.0), 0.0)
         x = ahead * (gap + (5.0 + length) / 2.0)
@@ -191,6 +195,17 @@ def print_by_status(name: str, times: np.ndarray, statuses: list[Status]) -> Non
     print(f"{name:<34}" + "; ".join(cells))
 
 
+def print_by_kind(name: str, times: np.ndarray, kinds: np.ndarray) -> None:
+    """p50 / p99 / max of one row's calls, per kind of scene."""
+    cells = [
+        f"{kind} {np.sum(kinds == kind)}: {np.percentile(times[kinds == kind], 50):.3f} / "
+        f"{np.percentile(times[kinds == kind], 99):.3f} / {times[kinds == kind].max():.3f}"
+        for kind in ("random", "tight", "far")
+        if np.any(kinds == kind)
+    ]
+    print(f"{name:<34}" + "; ".join(cells))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--scenes", type=int, default=2000)
@@ -201,13 +216,19 @@ def main() -> None:
     parser.add_argument(
         "--tight", type=float, default=0.0, help="share of scenes with a leader too close (0-1)"
     )
+    parser.add_argument(
+        "--far", type=float, default=0.0, help="share of scenes with nothing within reach (0-1)"
+    )
     args = parser.parse_args()
     if args.scenes < 1 or args.cvxpy_scenes < 0 or args.repeats < 1:
         parser.error("--scenes and --repeats must be at least 1, --cvxpy-scenes at least 0")
-    if not 0.0 <= args.tight <= 1.0:
-        parser.error("--tight must be a share between 0 and 1")
+    if not (0.0 <= args.tight <= 1.0 and 0.0 <= args.far <= 1.0 and args.tight + args.far <= 1):
+        parser.error("--tight and --far must be shares between 0 and 1, together at most 1")
     rng = np.random.default_rng(args.seed)
-    scenes = [make_scene(rng, args.curved, rng.random() < args.tight) for _ in range(args.scenes)]
+    kinds = rng.choice(
+        ["random", "tight", "far"], args.scenes, p=[1 - args.tight - args.far, args.tight, args.far]
+    )
+    scenes = [make_scene(rng, args.curved, k == "tight", k == "far") for k in kinds]
 
     shield = SafetyShield(lam=0.5)
     rows = [("shield", *_time(shield, scenes, args.repeats))]
@@ -247,6 +268,9 @@ def main() -> None:
     print(f"{'ms per call by answer':<34}status calls: p50 / p99 / max")
     for name, times, _, statuses in rows[:2]:
         print_by_status(name, times, statuses)
+    print(f"{'ms per call by scene':<34}kind calls: p50 / p99 / max")
+    for name, times, _, _ in rows[:2]:
+        print_by_kind(name, times, kinds)
     ours = rows[0][1][needed]
     for name, times, mask, _ in rows[3:]:
         for q in (50, 99):

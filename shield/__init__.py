@@ -4,7 +4,7 @@ This is the online correction of Kong et al., "Decision-Making under On-Ramp mer
 Distributional Soft Actor-Critic Algorithm", section "Online action correction with state
 constraints" and Algorithm 1 (part 2). Equation numbers below follow the order of the paper's
 equations: (13) the correction QP, (14) ego-to-vehicle constraint, (15) ego-to-road constraint,
-(16) barrier condition, (17) its geometric bound. It depends on numpy and clarabel only.
+(16) barrier condition, (17) its geometric bound. It depends on numpy, numba and clarabel only.
 
 Units and frames
     World x/y frame in m (SUMO's network frame), headings counter-clockwise from +x in rad,
