@@ -99,11 +99,17 @@ class _StaticEnv(gym.Env):
         self.observation_space, self.action_space = observation_space, action_space
 
 
-def flops(step: Callable[[], None]) -> int:
-    """Floating-point operations of one update (matrix products dominate; torch counts them)."""
+# Updates the FLOPs are averaged over: DSAC updates its policy every `delay` (2) steps.
+FLOP_UPDATES = 4
+
+
+def flops(step: Callable[[], None]) -> float:
+    """Mean floating-point operations per update over FLOP_UPDATES consecutive updates (matrix
+    products dominate; torch counts them)."""
     with FlopCounterMode(display=False) as counter:
-        step()
-    return counter.get_total_flops()
+        for _ in range(FLOP_UPDATES):
+            step()
+    return counter.get_total_flops() / FLOP_UPDATES
 
 
 def rate(step: Callable[[], None], seconds: float, device: torch.device) -> float:
