@@ -308,6 +308,18 @@ def test_lookahead_rows_and_jacobian_match_the_reference(seed, n_others, curved,
     assert batch <= g.max() + 1e-9 and (batch > 0) == (g.max() > 0)
 
 
+@pytest.mark.parametrize("curved", [False, True])
+def test_the_grid_scan_without_other_vehicles_is_the_road_rows_maximum(curved):
+    world = random_scene(3, 0, curved)
+    model = BarrierModel.build(
+        world, RoadEdges.build(world.left_edge, world.right_edge), 0.5, CircleCover(), 3.0
+    )
+    actions = np.stack(np.meshgrid(np.linspace(-3, 3, 5), np.linspace(-0.7, 0.7, 7)), -1)
+    actions = actions.reshape(-1, 2)
+    batch = model.max_violation_batch(actions)
+    np.testing.assert_allclose(batch, [model.linearise(a)[0].max() for a in actions], atol=1e-12)
+
+
 def test_lookahead_sees_a_faster_car_closing_from_behind():
     """A car 12 m behind in the lane the ego is entering, 10 m/s faster: the one-step barrier
     lets the ego go on into the lane, a 1 s look-ahead does not."""
