@@ -110,10 +110,6 @@ class BarrierModel:
             reachable=np.flatnonzero(gap[:, None, :] < threshold),
         )
 
-    @property
-    def n_vehicle_rows(self) -> int:
-        return len(self.taus) * N_CIRCLES * len(self.pair_radius)
-
     def max_violation_batch(self, actions: np.ndarray) -> np.ndarray:
         """max_c g_c(a) for many actions (G, 2) at once, shape (G,).
 

@@ -24,7 +24,8 @@ TIGHTENING = 1e-5
 ACTIVE_TOL = 1e-4
 # Linearised rows that stay below -PRUNE_TOL (m) everywhere in the box cannot bind: dropped.
 PRUNE_TOL = 1e-4
-# The SQP stops after a step shorter than this (in box fractions) to a feasible point.
+# The SQP stops after a step shorter than this (in box fractions) to a feasible point, or one
+# the trust region did not cut whose QP needed slack (an infeasible scene's least violation).
 STEP_TOL = 1e-2
 # A step to a feasible point that lowers the merit by less than this share of it ends the SQP.
 MERIT_TOL = 1e-4
