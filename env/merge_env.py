@@ -84,6 +84,14 @@ _INIT_LOW, _INIT_HIGH = np.array([5.0, -0.3, -0.05, 10.0]), np.array([20.0, 0.3,
 # A settled merge (task reading): the centre this close to a mainline lane's centreline (the
 # body then lies inside that lane), sideways speed below this, for SUCCESS_HOLD steps.
 SETTLED_OFFSET, SETTLED_LATERAL_SPEED, SUCCESS_HOLD = 0.9, 1.0, 5
+# Exploring starts (`exploring_starts`): the ego's centre from 5 m past the junction to 30 m
+# short of the acceleration lane's end, anywhere from that lane's centreline to the first
+# mainline lane's, +-0.05 rad off the mainline's direction, 10-25 m/s; no vehicle whose lane
+# the ego's body reaches may be within EXPLORE_GAP_BEHIND m behind its centre or
+# EXPLORE_GAP_AHEAD ahead; EXPLORE_TRIES draws, then the ramp.
+EXPLORE_PAST_JUNCTION, EXPLORE_BEFORE_END, EXPLORE_HEADING = 5.0, 30.0, 0.05
+EXPLORE_SPEED = (10.0, 25.0)
+EXPLORE_GAP_BEHIND, EXPLORE_GAP_AHEAD, EXPLORE_TRIES = 30.0, 15.0, 10
 SteerCommand = Literal["angle", "rate"]
 STEER_COMMANDS: tuple[SteerCommand, ...] = ("angle", "rate")
 
@@ -148,6 +156,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         cache_dir: str | os.PathLike[str] | None = None,
         steer_rate: float | None = None,
         steer_command: SteerCommand = "angle",
+        exploring_starts: float = 0.0,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
@@ -167,6 +176,12 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(
                 'steer_command "rate" turns the wheel in steps of steer_rate: it needs steer_rate'
             )
+        share = exploring_starts
+        if isinstance(share, bool) or not (isinstance(share, int | float) and 0.0 <= share <= 1.0):
+            raise ValueError(
+                f"exploring_starts must be a share in [0, 1], got {exploring_starts!r}"
+            )
+        self.exploring_starts = float(exploring_starts)
         self.render_mode = render_mode
         self.geometry = geometry or RoadGeometry()
         self.rates = resolve_rates(density, lane_rates, self.geometry.main_lanes)
@@ -218,6 +233,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         self._settled = 0  # consecutive steps of a settled merge
         self._distance = 0.0
         self._episode_over = True
+        self._exploring = False  # this episode began at an exploring start
         self._step_due = 0.0  # monotonic time of the next step in sumo-gui
 
     # --- SUMO plumbing -------------------------------------------------------------------------
@@ -354,6 +370,34 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         x, y = g.ramp_point(along, offset).tolist()
         return np.array([x, y, g.ramp_angle + heading, speed])
 
+    def _explores(self) -> bool:
+        """Whether this reset is an exploring start (draws from the RNG only when enabled)."""
+        return self.exploring_starts > 0.0 and self.np_random.random() < self.exploring_starts
+
+    def _explore_start(self) -> bool:
+        """Move the ego to a random merge-zone state clear of traffic; False if none is found
+        (the ego stays on the ramp)."""
+        g = self.geometry
+        low = [g.merge_x + EXPLORE_PAST_JUNCTION, g.accel_center_y, -EXPLORE_HEADING, 0.0]
+        high = [g.accel_end_x - EXPLORE_BEFORE_END, g.lane_center_y(1), EXPLORE_HEADING, 0.0]
+        low[3], high[3] = EXPLORE_SPEED
+        rows, _, _ = self._read_traffic(reach=math.inf)
+        for _ in range(EXPLORE_TRIES):
+            x, y, phi, v = self.np_random.uniform(low, high).tolist()
+            if not any(self._in_the_way(x, y, row) for row in rows):
+                self._ego = np.array([x, y, phi, v])
+                self._place_ego(self._ego.tolist())
+                return True
+        return False
+
+    def _in_the_way(self, x: float, y: float, row: Sequence[float]) -> bool:
+        """Whether a vehicle row drives in a lane the ego's body at (x, y) reaches, within the
+        gaps behind and ahead of it."""
+        reach = 0.5 * (self.ego_width + row[5])
+        return abs(row[1] - y) < reach + 0.5 * self.geometry.lane_width and (
+            -EXPLORE_GAP_BEHIND < row[0] - x < EXPLORE_GAP_AHEAD
+        )
+
     def _check_outcome(self, ego: Sequence[float]) -> Outcome:
         """Collision first, then leaving the road, then success, then the timeout. Success is
         `success_hold` consecutive steps of `_merged` (one in the paper's reading)."""
@@ -437,6 +481,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             "ego_state": self._ego.copy(),
             "lane": lane,
             "sim_time": self._steps * self.params.dt,
+            "exploring_start": self._exploring,
         }
 
     # --- gymnasium API -------------------------------------------------------------------------
@@ -467,6 +512,9 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
                 self._place_vehicles(placed)
                 self._place_ego(self._ego.tolist())
                 self._advance()
+            self._exploring = seed is None and ego_state is None and self._explores()
+            if self._exploring:
+                self._exploring = self._explore_start()
             self._rows, _, self._lanes = self._read_traffic()
         except SumoError:
             raise

@@ -107,6 +107,9 @@ class EpisodeMessage:
     episode_return: float
     length: int
     outcome: str = ""
+    # The env started it somewhere other than where the task starts (an exploring start):
+    # its return and outcome say nothing about how the policy does the task.
+    exploring_start: bool = False
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,9 @@ from collections.abc import Iterable
 
 EPISODE_RETURN = "actor/episode_return"  # one row per finished training episode
 EPISODE_LENGTH = "actor/episode_length"
+# An exploring start's return (env kwarg `exploring_starts`): kept apart, since such an episode
+# does not start where the task does and would lift the training return above the policy's.
+EXPLORING_RETURN = "actor/exploring_return"
 EVAL_SCORE = "eval/score"  # the paper's statistic: mean return of the best k of n episodes
 EVAL_RETURN_MEAN = "eval/return_mean"  # mean return of all n
 CRITIC_LOSS = "learner/critic_loss"

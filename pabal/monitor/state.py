@@ -420,6 +420,9 @@ class Tracker:
         self._evals.append((at, ev))
 
     def observe_episode(self, ep: EpisodeMessage) -> None:
+        """Training episodes that start as the task does; exploring starts say nothing of it."""
+        if ep.exploring_start:
+            return
         self._episodes.append(ep)
         self._episode_count += 1
 

@@ -179,6 +179,7 @@ class ActorRole:
             episode_return=self._episode_return,
             length=self._episode_length,
             outcome=str(info.get("outcome", "")),
+            exploring_start=bool(info.get("exploring_start", False)),
         )
         self.transport.publish(Channel.EPISODES, message)
         self.last_return = self._episode_return

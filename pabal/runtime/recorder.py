@@ -55,8 +55,14 @@ class Recorder:
     def poll(self) -> None:
         """Record the episodes and evaluations that have arrived."""
         for ep in self.episodes.drain():
-            self.recent_returns = [*self.recent_returns, ep.episode_return][-RECENT_RETURNS:]
-            values = {metrics.EPISODE_RETURN: ep.episode_return, metrics.EPISODE_LENGTH: ep.length}
+            if ep.exploring_start:
+                values = {metrics.EXPLORING_RETURN: ep.episode_return}
+            else:
+                self.recent_returns = [*self.recent_returns, ep.episode_return][-RECENT_RETURNS:]
+                values = {
+                    metrics.EPISODE_RETURN: ep.episode_return,
+                    metrics.EPISODE_LENGTH: ep.length,
+                }
             self.run_dir.write_metrics(self.env_steps, self.updates, values)
         for ev in self.evals.drain():
             self.last_eval = ev.score

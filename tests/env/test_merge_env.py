@@ -543,3 +543,53 @@ def test_the_shield_corrects_a_rate_command_in_wheel_angles():
         assert "corrected" in statuses or "infeasible" in statuses
     finally:
         env.close()
+
+
+def test_exploring_starts_put_the_ego_in_the_merge_zone_clear_of_traffic():
+    e = OnRampMergeEnv(density="dense", exploring_starts=1.0)
+    try:
+        e.reset(seed=3)
+        starts = []
+        for _ in range(12):
+            _obs, info = e.reset()
+            x, y, phi, v = info["ego_state"]
+            starts.append(x > G.merge_x)
+            assert info["exploring_start"] == starts[-1]
+            if x <= G.merge_x:
+                continue  # no clear spot in EXPLORE_TRIES draws: the ramp, as without
+            assert G.merge_x + 5.0 <= x <= G.accel_end_x - 30.0
+            assert G.accel_center_y <= y <= G.lane_center_y(1)
+            assert abs(phi) <= 0.05 and 10.0 <= v <= 25.0
+            for ox, oy, *_ in e.world().others:
+                assert not (abs(oy - y) < 3.75 and -30.0 < ox - x < 15.0)
+            run(e, [[0.0, 0.0]] * 3)
+        assert sum(starts) >= 9
+    finally:
+        e.close()
+
+
+def test_a_seeded_reset_starts_on_the_ramp_whatever_the_exploring_share(env):
+    exploring = OnRampMergeEnv(exploring_starts=1.0, backend="traci")
+    try:
+        for seed in (0, 1):
+            a, _ = env.reset(seed=seed)
+            b, info = exploring.reset(seed=seed)
+            assert np.array_equal(a, b) and not info["exploring_start"]
+    finally:
+        exploring.close()
+
+
+def test_exploring_starts_take_the_given_share_of_resets():
+    e = OnRampMergeEnv(lane_rates=EMPTY, exploring_starts=0.25)
+    try:
+        e.reset(seed=0)
+        merged = [e.reset()[1]["ego_state"][0] > G.merge_x for _ in range(200)]
+        assert 30 <= sum(merged) <= 70  # binomial(200, 0.25): mean 50, sd 6.1
+    finally:
+        e.close()
+
+
+@pytest.mark.parametrize("share", [-0.1, 1.5, float("nan"), True, "half"])
+def test_exploring_starts_must_be_a_share(share):
+    with pytest.raises(ValueError, match="exploring_starts"):
+        OnRampMergeEnv(exploring_starts=share)

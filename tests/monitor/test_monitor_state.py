@@ -231,10 +231,12 @@ def test_eval_and_episode_views():
     t.observe_eval(EvalMessage(100, (), -500.0), at=None)  # from metrics.csv
     t.observe_eval(EvalMessage(200, (-300.0, -100.0), -100.0, ("success", "collision")), 3.0)
     t.observe_episode(EpisodeMessage(0, 50, -250.0, 50, "timeout"))
+    t.observe_episode(EpisodeMessage(0, 60, 900.0, 10, "success", exploring_start=True))
     snap = t.snapshot(4.0)
     assert snap.eval.scores == (-500.0, -100.0) and snap.eval.return_mean == -200.0
     assert snap.eval.outcomes["success"] == 0.5 and snap.eval.age_s == 1.0
     assert snap.episodes.return_mean == -250.0 and snap.episodes.outcomes["timeout"] == 1.0
+    assert snap.episodes.count == 1  # an exploring start says nothing of the task
 
 
 def test_nothing_seen_is_no_cluster_with_a_reason():

@@ -58,3 +58,18 @@ def test_env_steps_add_up_over_actors_and_their_restarts(tiny):
     assert rec.recent_returns == [-3.0]
     rows = [(r.env_steps, r.name) for r in read_rows(run_dir.root)]
     assert rows[:2] == [(250, metrics.EPISODE_RETURN), (250, metrics.EPISODE_LENGTH)]
+
+
+def test_an_exploring_starts_return_is_kept_apart_from_the_tasks(tiny):
+    rec, run_dir, transport = recorder(tiny)
+    transport.publish(Channel.EPISODES, EpisodeMessage(0, 10, 900.0, 6, "success", True))
+    transport.publish(Channel.EPISODES, EpisodeMessage(0, 60, -1000.0, 50, "accel_lane_end"))
+    rec.poll()
+    run_dir.close()
+    assert rec.recent_returns == [-1000.0]
+    rows = {r.name: r.value for r in read_rows(run_dir.root)}
+    assert rows == {
+        metrics.EXPLORING_RETURN: 900.0,
+        metrics.EPISODE_RETURN: -1000.0,
+        metrics.EPISODE_LENGTH: 50.0,
+    }
