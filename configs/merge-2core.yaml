@@ -7,6 +7,8 @@
 #   - 5,000 warm-up steps instead of 10,000, sampled from the untrained policy (uniform random
 #     actions leave the road within three steps on average; the untrained policy's, in ten);
 #   - 5-step returns (the success reward lies 30-150 steps ahead);
+#   - a quarter of the training episodes start in the merge zone (exploring starts): from the
+#     ramp alone one seed in six never merged; validation and Table 3 always start on the ramp;
 #   - evaluation every 5,000 updates on 50 fixed validation scenes (seeds 1,000,000 up),
 #     reporting success, collision, lane-end, off-road and timeout rates beside the paper's
 #     best-3-of-5 score.
@@ -22,7 +24,7 @@ run:
   keep_checkpoints: 3
 env:
   id: pabal/OnRampMerge-v0
-  kwargs: {density: medium, safety_reward: true}
+  kwargs: {density: medium, safety_reward: true, exploring_starts: 0.25}
   eval_kwargs: {backend: traci}
 algo:
   actor_lr: {start: 3.0e-4, end: 3.0e-4}

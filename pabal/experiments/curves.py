@@ -2,10 +2,11 @@
 
 Each run contributes its evaluations against updates: `eval/score` (the paper's mean of the best
 3 of 5 deterministic episodes) and, where the env reports outcomes, `eval/success_rate` on the
-validation scenes, in a panel of its own; runs are grouped by whether they trained with r_safe.
-Evaluations are points on each run's evaluation interval (`eval_series`), so runs whose
-evaluator scored 35,001 and 35,002 meet at 35,000. At each point the curve is the mean over the
-group's seeds and the band the 95% Student-t interval of that mean, for rates cut to [0, 1].
+validation scenes, in a panel of its own; runs are grouped by whether they trained with r_safe
+and with which share of exploring starts. Evaluations are points on each run's evaluation
+interval (`eval_series`), so runs whose evaluator scored 35,001 and 35,002 meet at 35,000. At
+each point the curve is the mean over the group's seeds and the band the 95% Student-t
+interval of that mean, for rates cut to [0, 1].
 The budget actually run is written on the figure.
 """
 
@@ -54,7 +55,9 @@ def group_label(run_dir: Path) -> str:
     if cfg is None:
         raise CurvesError(f"{run_dir}: no config.yaml (not a run directory)")
     safe = cfg.env.kwargs.get("safety_reward", True)
-    return "DSAC with safety evaluation" if safe else "DSAC without safety evaluation"
+    label = "DSAC with safety evaluation" if safe else "DSAC without safety evaluation"
+    share = cfg.env.kwargs.get("exploring_starts", 0.0)
+    return f"{label}, exploring starts {share:g}" if share else label
 
 
 def band(
@@ -69,17 +72,21 @@ def band(
     return mean, max(mean - half, bounds[0]), min(mean + half, bounds[1])
 
 
-def run_series(run: Path, metric: str) -> dict[int, float]:
+def run_series(run: Path, metric: str, until: int | None = None) -> dict[int, float]:
+    """A run's evaluations by interval point, those after `until` updates left out."""
     cfg = read_config(run)
     assert cfg is not None  # group_label has read it
     try:
-        return eval_series(read_rows(run), metric, cfg.eval.interval_updates)
+        series = eval_series(read_rows(run), metric, cfg.eval.interval_updates)
     except SummaryError as exc:
         raise CurvesError(str(exc)) from None
+    return {u: v for u, v in series.items() if until is None or u <= until}
 
 
-def build_curve(label: str, run_dirs: list[Path], metric: str = metrics.EVAL_SCORE) -> Curve:
-    per_run = [run_series(run, metric) for run in run_dirs]
+def build_curve(
+    label: str, run_dirs: list[Path], metric: str = metrics.EVAL_SCORE, until: int | None = None
+) -> Curve:
+    per_run = [run_series(run, metric, until) for run in run_dirs]
     points = sorted({u for scores in per_run for u in scores})
     values = [[scores[u] for scores in per_run if u in scores] for u in points]
     bounds = BOUNDS.get(metric, (-math.inf, math.inf))
@@ -95,19 +102,23 @@ def build_curve(label: str, run_dirs: list[Path], metric: str = metrics.EVAL_SCO
         low=[b[1] for b in bands],
         high=[b[2] for b in bands],
         seeds_at=[len(v) for v in values],
-        budget_updates=max(s.budget_updates or s.updates for s in summaries),
+        budget_updates=min(
+            max(s.budget_updates or s.updates for s in summaries), until or math.inf
+        ),
         wall_time_s=statistics.fmean(walls) if walls else math.nan,
     )
 
 
-def build_curves(run_dirs: list[Path]) -> list[Curve]:
+def build_curves(run_dirs: list[Path], until: int | None = None) -> list[Curve]:
+    """One curve per group and metric; `until`: compare runs over their first that many
+    updates (runs trained for different budgets)."""
     if not run_dirs:
         raise CurvesError("no run directories given")
     groups: dict[str, list[Path]] = {}
     for run in run_dirs:
         groups.setdefault(group_label(run), []).append(run)
     curves = [
-        build_curve(label, runs, metric)
+        build_curve(label, runs, metric, until)
         for metric in METRICS
         for label, runs in sorted(groups.items())
     ]
@@ -152,11 +163,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("curves/training-curves.png"))
     parser.add_argument("--note", help="text under the figure (default: the budget run)")
     parser.add_argument("--machine", help="where the runs trained, for the default note")
+    parser.add_argument(
+        "--until", type=int, metavar="UPDATES", help="only the evaluations up to UPDATES updates"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.until is not None and args.until <= 0:
+        print(
+            f"pabal curves: error: --until must be > 0 updates, got {args.until}", file=sys.stderr
+        )
+        return 2
     try:
-        curves = build_curves(args.runs)
+        curves = build_curves(args.runs, args.until)
     except CurvesError as exc:
         print(f"pabal curves: error: {exc}", file=sys.stderr)
         return 2

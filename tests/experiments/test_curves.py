@@ -22,13 +22,13 @@ SCORES = {  # (variant, seed) -> eval/score at updates 100, 200
 }
 
 
-def make_run(root: Path, safe: bool, seed: int) -> Path:
-    run = root / f"curve-{'safe' if safe else 'nosafe'}-{seed}"
+def make_run(root: Path, safe: bool, seed: int, **kwargs: float) -> Path:
+    run = root / f"curve-{'safe' if safe else 'nosafe'}-{seed}{'-x' if kwargs else ''}"
     run.mkdir(parents=True)
     cfg = validate_config(
         {
             "run": {"name": run.name, "seed": seed},
-            "env": {"id": "pabal/OnRampMerge-v0", "kwargs": {"safety_reward": safe}},
+            "env": {"id": "pabal/OnRampMerge-v0", "kwargs": {"safety_reward": safe, **kwargs}},
             "budget": {"updates": 200},
             "eval": {"interval_updates": 100},
         }
@@ -73,6 +73,13 @@ def test_a_rates_band_stays_within_zero_and_one():
     assert band([0.0, 0.9, 1.0])[1] < 0.0  # the plain t-interval leaves it
 
 
+def test_runs_with_exploring_starts_are_a_group_of_their_own(runs, tmp_path):
+    explored = make_run(tmp_path / "runs", True, 0, exploring_starts=0.25)
+    labels = {c.label: c.runs for c in build_curves([*runs, explored])}
+    assert labels["DSAC with safety evaluation, exploring starts 0.25"] == [str(explored)]
+    assert len(labels["DSAC with safety evaluation"]) == 3
+
+
 def test_success_rate_gets_its_own_curves(runs):
     success = {c.label: c for c in build_curves(runs) if c.metric == "eval/success_rate"}
     assert success["DSAC with safety evaluation"].mean == pytest.approx([0.4, 0.6])
@@ -93,3 +100,15 @@ def test_not_a_run_directory(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["curves", str(tmp_path / "empty")]) == 2
     assert "not a run directory" in capsys.readouterr().err
+
+
+def test_until_compares_runs_over_their_first_updates(runs):
+    safe = next(
+        c for c in build_curves(runs, until=150) if c.label == "DSAC with safety evaluation"
+    )
+    assert safe.updates == [100] and safe.mean == [20.0] and safe.budget_updates == 150
+
+
+def test_until_must_be_positive(runs, capsys):
+    assert main(["curves", *map(str, runs), "--until", "0"]) == 2
+    assert "--until must be > 0" in capsys.readouterr().err
