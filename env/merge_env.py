@@ -378,9 +378,9 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         """Move the ego to a random merge-zone state clear of traffic; False if none is found
         (the ego stays on the ramp)."""
         g = self.geometry
-        low = [g.merge_x + EXPLORE_PAST_JUNCTION, g.accel_center_y, -EXPLORE_HEADING, 0.0]
-        high = [g.accel_end_x - EXPLORE_BEFORE_END, g.lane_center_y(1), EXPLORE_HEADING, 0.0]
-        low[3], high[3] = EXPLORE_SPEED
+        (v_low, v_high), x_high = EXPLORE_SPEED, g.accel_end_x - EXPLORE_BEFORE_END
+        low = [g.merge_x + EXPLORE_PAST_JUNCTION, g.accel_center_y, -EXPLORE_HEADING, v_low]
+        high = [x_high, g.lane_center_y(1), EXPLORE_HEADING, v_high]
         rows, _, _ = self._read_traffic(reach=math.inf)
         for _ in range(EXPLORE_TRIES):
             x, y, phi, v = self.np_random.uniform(low, high).tolist()
@@ -493,10 +493,11 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
 
         On a running simulation this costs no SUMO step: the traffic is the one the last step
         left, and the ego's jump back to the ramp takes effect at the next step (nobody drives
-        on the ramp, so the jump disturbs no one).
+        on the ramp, so the jump disturbs no one; an exploring start lands clear of traffic).
 
         options:
-            "ego_state": [x, y, phi, v] to start from instead of a random ramp state.
+            "ego_state": [x, y, phi, v] to start from instead of a random ramp state (or
+                an exploring start's).
             "vehicles": sequence of (type name, mainline lane 1..3, centre x (m), speed (m/s))
                 placed on the road for this episode (forces a reload, so the rest of the traffic
                 is the seeded warm-up traffic; use lane_rates=(0, 0, 0) for an empty road).
