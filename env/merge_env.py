@@ -86,9 +86,9 @@ _INIT_LOW, _INIT_HIGH = np.array([5.0, -0.3, -0.05, 10.0]), np.array([20.0, 0.3,
 SETTLED_OFFSET, SETTLED_LATERAL_SPEED, SUCCESS_HOLD = 0.9, 1.0, 5
 # Exploring starts (`exploring_starts`): the ego's centre from 5 m past the junction to 30 m
 # short of the acceleration lane's end, anywhere from that lane's centreline to the first
-# mainline lane's, +-0.05 rad off the mainline's direction, 10-25 m/s; no vehicle whose lane
-# the ego's body reaches may be within EXPLORE_GAP_BEHIND m behind its centre or
-# EXPLORE_GAP_AHEAD ahead; EXPLORE_TRIES draws, then the ramp.
+# mainline lane's, +-0.05 rad off the mainline's direction, 10-25 m/s; no vehicle whose body
+# comes within half a lane width of the ego's sideways may be within EXPLORE_GAP_BEHIND m
+# behind its centre or EXPLORE_GAP_AHEAD ahead; EXPLORE_TRIES draws, then the ramp.
 EXPLORE_PAST_JUNCTION, EXPLORE_BEFORE_END, EXPLORE_HEADING = 5.0, 30.0, 0.05
 EXPLORE_SPEED = (10.0, 25.0)
 EXPLORE_GAP_BEHIND, EXPLORE_GAP_AHEAD, EXPLORE_TRIES = 30.0, 15.0, 10
@@ -391,8 +391,8 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         return False
 
     def _in_the_way(self, x: float, y: float, row: Sequence[float]) -> bool:
-        """Whether a vehicle row drives in a lane the ego's body at (x, y) reaches, within the
-        gaps behind and ahead of it."""
+        """Whether a vehicle row's body comes within half a lane width of the ego's at (x, y)
+        sideways, within the gaps behind and ahead of it."""
         reach = 0.5 * (self.ego_width + row[5])
         return abs(row[1] - y) < reach + 0.5 * self.geometry.lane_width and (
             -EXPLORE_GAP_BEHIND < row[0] - x < EXPLORE_GAP_AHEAD

@@ -12,7 +12,7 @@ from typing import Generic, NamedTuple, TypeVar
 
 import numpy as np
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5  # 5: EpisodeMessage.exploring_start
 
 A = TypeVar("A")
 B = TypeVar("B")

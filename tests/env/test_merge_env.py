@@ -454,6 +454,7 @@ def test_lane_end_distance_is_the_last_element(empty_road):
         ({"reward_weights": {"k_dsteer": -5.0}}, "k_dsteer .* needs steer_rate"),
         ({"steer_command": "rate"}, 'steer_command "rate" .* needs steer_rate'),
         ({"steer_command": "turn"}, "steer_command must be one of"),
+        ({"exploring_starts": 2.0}, r"exploring_starts must be a share in \[0, 1\]"),
     ],
 )
 def test_env_kwargs_the_env_rejects_are_a_config_error(kwargs, message):
