@@ -81,6 +81,7 @@ _CMD_GET_VEHICLE_VARIABLE, _VAR_SPEED, _VAR_POSITION, _VAR_ANGLE = 0xA4, 0x40, 0
 (_A_LOW, _D_LOW), (_A_HIGH, _D_HIGH) = ACTION_LOW.tolist(), ACTION_HIGH.tolist()
 # Initial ego state on the ramp: distance along it (m), offset (m), heading error (rad), speed (m/s)
 _INIT_LOW, _INIT_HIGH = np.array([5.0, -0.3, -0.05, 10.0]), np.array([20.0, 0.3, 0.05, 20.0])
+_INIT_SPAN = _INIT_HIGH - _INIT_LOW
 # A settled merge (task reading): the centre this close to a mainline lane's centreline (the
 # body then lies inside that lane), sideways speed below this, for SUCCESS_HOLD steps.
 SETTLED_OFFSET, SETTLED_LATERAL_SPEED, SUCCESS_HOLD = 0.9, 1.0, 5
@@ -226,6 +227,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         self._traffic = TrafficSource(self.rates, self.fleet, self.start_speed, self.np_random)
         self._ego = np.zeros(4)
         self._steer = 0.0  # the wheel angle applied last (rad)
+        self._results: dict[str, dict[int, Any]] | None = None  # the subscription's, this step
         self._rows: list[tuple[float, ...]] = []
         self._lanes: list[int] = []
         self._outcome = Outcome.RUNNING
@@ -321,6 +323,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         self._traffic.emit(api, self._sim_steps * self.params.dt)
         api.simulationStep()
         self._sim_steps += 1
+        self._results = None
 
     def _place_ego(self, ego: Sequence[float]) -> None:
         x, y, phi, _ = ego
@@ -342,13 +345,16 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         width] (centres), with their type indices and cross-section lanes. The default reach
         covers every vehicle the observation, the reward, the collision test or `world()` can
         use; the rest of the road is skipped to keep the per-step cost down."""
-        results = self._api.vehicle.getContextSubscriptionResults(EGO_ID)
+        if self._results is None:  # fetched once per simulation step: a reset reads it again
+            self._results = self._api.vehicle.getContextSubscriptionResults(EGO_ID)
+        results = self._results
         g, dims, ego_x = self.geometry, self._dims, float(self._ego[0])
         cos, sin, radians = math.cos, math.sin, math.radians
-        rows, kinds, lanes = [], [], []
+        rows, kinds = [], []
+        low, high = ego_x - reach, ego_x + reach
         for vid, var in results.items():
             fx, fy = var[_VAR_POSITION]
-            if abs(fx - ego_x) > reach or vid == EGO_ID:
+            if not low <= fx <= high or vid == EGO_ID:
                 continue
             kind = int(vid.partition(".")[0])
             length, width = dims[kind]
@@ -357,8 +363,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             y = fy - half * sin(phi)
             rows.append((fx - half * cos(phi), y, phi, var[_VAR_SPEED], length, width))
             kinds.append(kind)
-            lanes.append(lane_of(g, y))
-        return rows, kinds, lanes
+        return rows, kinds, [lane_of(g, row[1]) for row in rows]
 
     # --- episode logic -------------------------------------------------------------------------
 
@@ -366,7 +371,10 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         """Random ego state on the ramp: 5-20 m along it, +-0.3 m off its centreline, +-0.05 rad
         off its direction, 10-20 m/s."""
         g = self.geometry
-        along, offset, heading, speed = self.np_random.uniform(_INIT_LOW, _INIT_HIGH).tolist()
+        # uniform(_INIT_LOW, _INIT_HIGH) bit for bit (the same draws, the same arithmetic),
+        # without its broadcasting, which cost more than the rest of a reset.
+        u = self.np_random.random(4)
+        along, offset, heading, speed = (_INIT_LOW + _INIT_SPAN * u).tolist()
         x, y = g.ramp_point(along, offset).tolist()
         return np.array([x, y, g.ramp_angle + heading, speed])
 
@@ -447,11 +455,15 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         x, y, phi, v = ego
         pos = road_position(g, x, y, phi)
         slots = fill_slots(x, pos.lane, g.main_lanes, rows, self._lanes)
-        obs = build_observation(pos, ego, self.ego_length, self.ego_width, rows, slots)
+        extra = []
         if self.reading == "task":
-            obs = np.append(obs, np.float32(lane_end_distance(g.accel_end_x, x)))
+            extra.append(lane_end_distance(g.accel_end_x, x))
         if self.steer_step is not None:
-            obs = np.append(obs, np.float32(self._steer / _D_HIGH))
+            extra.append(self._steer / _D_HIGH)
+        space = self.observation_space
+        obs = build_observation(
+            pos, ego, self.ego_length, self.ego_width, rows, slots, extra, (space.low, space.high)
+        )
         seen = [(rows[j][0] - x, rows[j][1] - y, rows[j][4], rows[j][5]) for j in slots if j >= 0]
         d_v, d_safe = nearest_clearance(seen, self.ego_length, self.ego_width)
         terms = step_reward(
@@ -563,15 +575,16 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (2,):
             raise ValueError(f"action must have shape (2,) = [a_x, delta], got {a.shape}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        accel, steer = self.controls(a).tolist()
+        accel, command = a.tolist()
+        if not (math.isfinite(accel) and math.isfinite(command)):
+            raise ValueError(f"action must be finite, got {[accel, command]}")
+        steer = self._wheel_angle(command)
         low, high = self._steer_bounds()
         clipped = (min(max(accel, _A_LOW), _A_HIGH), min(max(steer, low), high))
         change = 0.0 if self.steer_step is None else (clipped[1] - self._steer) / self.steer_step
         self._steer = clipped[1]
         prev = self._ego
-        self._ego = bicycle_step(prev, np.array(clipped), self.params)
+        self._ego = bicycle_step(prev, clipped, self.params)
         ego = self._ego.tolist()
         self._steps += 1
         self._distance += math.hypot(ego[0] - prev[0], ego[1] - prev[1])
@@ -604,9 +617,13 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         them into reach): the action itself, or with steer_command "rate" the wheel angle its
         turn leads to."""
         a = np.asarray(action, dtype=np.float64)
+        return np.array([a[0], self._wheel_angle(float(a[1]))])
+
+    def _wheel_angle(self, command: float) -> float:
+        """The wheel angle the action's second element commands (before clipping)."""
         if self.steer_command == "angle":
-            return a
-        return np.array([a[0], self._steer + a[1] / _D_HIGH * self.steer_step])
+            return command
+        return self._steer + command / _D_HIGH * self.steer_step
 
     def command(self, controls: np.ndarray) -> np.ndarray:
         """The action that commands `controls` ([a_x, delta]) now: `controls()`'s inverse."""
@@ -694,6 +711,7 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         if self._session is not None:
             self._session.close()
             self._session = None
+        self._results = None
         self._needs_reload = self._episode_over = True
         super().close()
 

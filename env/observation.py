@@ -52,10 +52,6 @@ def lane_end_distance(accel_end_x: float, x: float) -> float:
     return min(max((accel_end_x - x) / LANE_END_SCALE, LANE_END_LOW), LANE_END_HIGH)
 
 
-_PADDING = np.zeros(OBS_DIM)
-_PADDING[EGO_DIM + 4 :: 2 * SLOT_DIM] = 1.0  # leader slots: a phantom at +SENSING_RANGE
-_PADDING[EGO_DIM + SLOT_DIM + 4 :: 2 * SLOT_DIM] = -1.0  # follower slots: at -SENSING_RANGE
-
 Row = Sequence[float]  # [x, y, phi, v, length, width] of a vehicle's centre, world frame
 _RANK = {0: 0, 1: 1, -1: 2}  # lane offset from the ego's lane -> own, left, right lane
 
@@ -99,16 +95,20 @@ def build_observation(
     ego_width: float,
     others: Sequence[Row],
     slots: Sequence[int],
+    extra: Sequence[float] = (),
+    bounds: tuple[np.ndarray, np.ndarray] = (OBS_LOW, OBS_HIGH),
 ) -> np.ndarray:
-    """The scaled, clipped float32 observation.
+    """The scaled float32 observation, followed by `extra` (the elements a reading or an option
+    adds), clipped to `bounds`.
 
     Empty slot: a phantom at the edge of the sensing range ([v_e, 0, 0, 0, +1 for a leader slot
     or -1 for a follower slot, 0] after scaling); zero width and length mark it as empty.
+    Built as one list and converted once: it runs every step.
     """
     x, y, _, v = ego_state
-    obs = _PADDING.copy()
-    obs[:EGO_DIM] = (
-        v / SPEED_SCALE,
+    speed = v / SPEED_SCALE
+    values = [
+        speed,
         ego_width / WIDTH_SCALE,
         ego_length / LENGTH_SCALE,
         pos.heading,
@@ -116,20 +116,23 @@ def build_observation(
         pos.d_l / LANE,
         pos.d_r / LANE,
         pos.d_m / LANE,
-    )
-    obs[EGO_DIM::SLOT_DIM] = v / SPEED_SCALE
+    ]
     for k, j in enumerate(slots):
-        if j >= 0:
-            ox, oy, ophi, ov, length, width = others[j]
-            base = EGO_DIM + k * SLOT_DIM
-            obs[base : base + SLOT_DIM] = (
-                ov / SPEED_SCALE,
-                ophi,
-                width / WIDTH_SCALE,
-                length / LENGTH_SCALE,
-                (ox - x) / SENSING_RANGE,
-                (oy - y) / LANE,
-            )
-    np.maximum(obs, OBS_LOW, out=obs)
-    np.minimum(obs, OBS_HIGH, out=obs)
-    return obs.astype(np.float32)
+        if j < 0:
+            values += (speed, 0.0, 0.0, 0.0, -1.0 if k % 2 else 1.0, 0.0)
+            continue
+        ox, oy, ophi, ov, length, width = others[j]
+        values += (
+            ov / SPEED_SCALE,
+            ophi,
+            width / WIDTH_SCALE,
+            length / LENGTH_SCALE,
+            (ox - x) / SENSING_RANGE,
+            (oy - y) / LANE,
+        )
+    values += extra
+    obs = np.array(values, dtype=np.float32)
+    low, high = bounds
+    np.maximum(obs, low, out=obs)
+    np.minimum(obs, high, out=obs)
+    return obs

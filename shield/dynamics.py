@@ -41,14 +41,16 @@ def bicycle_step(state: np.ndarray, action: np.ndarray, params: BicycleParams) -
     x, y, phi, v = state
     a_x, delta = action
     dt = params.dt
-    beta = np.arctan(params.lr / (params.lf + params.lr) * np.tan(delta))
+    # Scalar math (the env calls this every step): math's functions, which give numpy's
+    # scalar results bit for bit, at a fraction of the cost.
+    beta = math.atan(params.lr / (params.lf + params.lr) * math.tan(delta))
     v_next = max(v + a_x * dt, 0.0)
     v_mid = 0.5 * (v + v_next)
     return np.array(
         [
-            x + v_mid * np.cos(phi + beta) * dt,
-            y + v_mid * np.sin(phi + beta) * dt,
-            phi + v_mid / params.lr * np.sin(beta) * dt,
+            x + v_mid * math.cos(phi + beta) * dt,
+            y + v_mid * math.sin(phi + beta) * dt,
+            phi + v_mid / params.lr * math.sin(beta) * dt,
             v_next,
         ]
     )

@@ -91,6 +91,16 @@ def test_extreme_values_are_clipped_into_bounds():
     assert obs[0] == OBS_HIGH[0]
 
 
+def test_extra_elements_follow_the_state_within_their_bounds():
+    pos = road_position(G, EGO[0], EGO[1], EGO[2])
+    low, high = np.append(OBS_LOW, [-1.0, -1.0]), np.append(OBS_HIGH, [3.0, 1.0])
+    base = build_observation(pos, EGO, 4.8, 1.8, [], [-1] * N_SLOTS)
+    obs = build_observation(pos, EGO, 4.8, 1.8, [], [-1] * N_SLOTS, (2.5, 7.0), (low, high))
+    assert obs.dtype == np.float32 and obs.shape == (OBS_DIM + 2,)
+    assert np.array_equal(obs[:OBS_DIM], base)
+    assert obs[OBS_DIM:].tolist() == [2.5, 1.0]  # the second one clipped to its bound
+
+
 vehicle = st.tuples(
     st.floats(0.0, 320.0),
     st.floats(-15.0, 0.0),

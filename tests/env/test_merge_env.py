@@ -1,5 +1,6 @@
 """The SUMO merge env end to end: gymnasium contract, built scenarios, determinism, bad input."""
 
+import copy
 import gc
 import subprocess
 import sys
@@ -321,6 +322,33 @@ def test_reset_continues_the_running_traffic(env):
     env.reset()
     after = {tuple(row) for row in env.world().others}
     assert before & after  # the same vehicles at the same places: no reload, no SUMO step
+
+
+def test_the_traffic_is_fetched_from_sumo_once_per_step(env, monkeypatch):
+    env.reset(seed=6)
+    api = env._api.vehicle
+    fetch = api.getContextSubscriptionResults
+    calls = []
+    counted = lambda *args: calls.append(args) or fetch(*args)  # noqa: E731
+    monkeypatch.setattr(api, "getContextSubscriptionResults", counted)
+    for _ in range(3):
+        env.step([0.0, 0.0])
+    env.reset()  # reads the last step's traffic again, around the ego's new place
+    assert len(calls) == 3
+    rows = env._rows
+    env._results = None  # as a fresh fetch would see it
+    assert env._read_traffic()[0] == rows and len(calls) == 4
+
+
+def test_initial_states_draw_uniformly_from_the_ramp_box(env):
+    from pabal.env.merge_env import _INIT_HIGH, _INIT_LOW
+
+    env.reset(seed=3)
+    twin = copy.deepcopy(env.np_random)
+    for _ in range(20):
+        along, offset, heading, speed = twin.uniform(_INIT_LOW, _INIT_HIGH).tolist()
+        x, y = G.ramp_point(along, offset).tolist()
+        assert env._initial_state().tolist() == [x, y, G.ramp_angle + heading, speed]
 
 
 def test_close_then_reset_restarts(env):
