@@ -7,6 +7,7 @@ same object wherever it runs.
 from __future__ import annotations
 
 import importlib
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -67,7 +68,29 @@ def space_dims(env: gym.Env) -> tuple[int, np.ndarray, np.ndarray]:
     )
 
 
+# torch's probes of the CPU features that compute bf16 natively.
+BF16_CPU_CHECKS = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether `device` computes bf16 in hardware (AVX512-BF16 or AMX on a CPU); elsewhere
+    torch emulates it, far slower than fp32. True when torch cannot tell."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    checks = [getattr(torch.cpu, name, None) for name in BF16_CPU_CHECKS]
+    known = [check for check in checks if check is not None]
+    return not known or any(check() for check in known)
+
+
 def build_model(cfg: TrainConfig, env: gym.Env, device: torch.device) -> DSACModel:
+    if cfg.algo.precision == "bf16" and not native_bf16(device):
+        warnings.warn(
+            f"algo.precision: bf16 on a {device.type} without native bf16 (AVX512-BF16 or AMX "
+            "on a CPU) is emulated and runs far slower than fp32 (an order of magnitude in "
+            "bench/bench_learner.py); use fp32 here",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     torch.manual_seed(cfg.run.seed)
     obs_dim, low, high = space_dims(env)
     model = DSACModel(obs_dim, torch.from_numpy(low), torch.from_numpy(high), cfg.algo)
