@@ -19,13 +19,16 @@ from pabal.algo.networks import TanhGaussianPolicy
 from pabal.config import ConfigError, EnvConfig, TrainConfig, batch_shares
 from pabal.replay import ReplayBuffer
 from pabal.roles.actor import ActorRole, Demonstrator
+from pabal.roles.batches import BatchSource
 from pabal.roles.buffer import BufferRole, SampleToInsertRatio
 from pabal.roles.evaluator import EvaluatorRole
 from pabal.roles.learner import LearnerRole
 from pabal.roles.parameter_owner import ParameterOwnerRole
+from pabal.roles.reducing import GroupCoordinator, ReducingLearnerRole
 from pabal.roles.rounds import RoundPlan
 from pabal.runtime.clock import WALL_CLOCK, Clock
 from pabal.transport.base import Transport
+from pabal.transport.collective import Collective
 
 # Gymnasium namespaces whose environments register when this module is imported.
 ENV_MODULES = {"pabal": "pabal.env"}
@@ -207,6 +210,41 @@ def build_learner(
         plan=plan,
         seed=cfg.run.seed + 3000 * (index + 1),
         shares_model=shares_model,
+        clock=clock,
+    )
+
+
+def build_reducing_learner(
+    cfg: TrainConfig,
+    index: int,
+    model: DSACModel,
+    optimizer: DSACOptimizer,
+    transport: Transport,
+    collective: Collective,
+    coordinator: GroupCoordinator | None = None,
+    clock: Clock = WALL_CLOCK,
+) -> ReducingLearnerRole:
+    """A member of the learners' group under owner.combine allreduce; learner 0 (beside the
+    owner, on its model and optimizer) with the `coordinator` that forms the groups."""
+    batches = BatchSource(
+        transport,
+        first_buffer=index,
+        num_buffers=cfg.topology.buffers,
+        batch_size=cfg.algo.batch_size,
+        obs_dim=model.policy.net[0].in_features,
+        act_dim=model.policy.act_dim,
+    )
+    return ReducingLearnerRole(
+        index,
+        model,
+        optimizer,
+        transport,
+        collective,
+        batches,
+        batch_size=cfg.algo.batch_size,
+        budget=cfg.budget.updates,
+        seed=cfg.run.seed + 3000 * (index + 1),
+        coordinator=coordinator,
         clock=clock,
     )
 

@@ -140,8 +140,12 @@ class OwnerConfig(Strict):
     # round's group computes one share of algo.batch_size), applied as one Adam step: single
     # mode's update in any topology, up to the staleness rounds_in_flight allows. "async":
     # every gradient is one Adam step on arrival, computed on whatever version its learner
-    # held (the paper's PABAL).
-    combine: Literal["sync", "async"] = "sync"
+    # held (the paper's PABAL). "allreduce": the learners reduce the shares of each batch among
+    # themselves (a ring all-reduce on their node) and each applies the same Adam step to its
+    # own replica; the owner keeps versions, checkpoints and the actors' policy but sends and
+    # receives no weights or gradients (pabal/roles/reducing.py). Every learner on the owner's
+    # node.
+    combine: Literal["sync", "async", "allreduce"] = "sync"
     # sync only (default 2): consecutive updates being computed at once. 1 is lockstep (each
     # share on the newest weights); k lets the next k - 1 rounds be computed while the owner
     # applies the current one, each share at most k - 1 versions stale (pabal/roles/rounds.py);
@@ -178,12 +182,12 @@ class OwnerConfig(Strict):
 
     @model_validator(mode="after")
     def _keys_of_the_other_combine_are_unset(self) -> OwnerConfig:
-        other = "async" if self.combine == "sync" else "sync"
-        for key in COMBINE_KEYS[other]:
-            if getattr(self, key) is not None:
-                raise ValueError(
-                    f"owner.{key} is for owner.combine {other}, not {self.combine}: remove it"
-                )
+        for other, keys in COMBINE_KEYS.items():
+            for key in keys if other != self.combine else ():
+                if getattr(self, key) is not None:
+                    raise ValueError(
+                        f"owner.{key} is for owner.combine {other}, not {self.combine}: remove it"
+                    )
         return self
 
 
@@ -191,6 +195,7 @@ class OwnerConfig(Strict):
 COMBINE_KEYS: dict[str, dict[str, int]] = {
     "sync": {"rounds_in_flight": 2, "learners_per_round": 1},
     "async": {"max_staleness": 32},
+    "allreduce": {},
 }
 
 
@@ -380,6 +385,9 @@ class TrainConfig(Strict):
             return self
         learners, per_version = self.topology.learners, self.learner.gradients_per_version
         interval = self.owner.publish_interval
+        if self.owner.combine == "allreduce":
+            _check_allreduce(self)
+            return self
         if self.owner.combine == "sync":
             if interval != 1 or per_version != 1:
                 raise ValueError(
@@ -411,6 +419,31 @@ class TrainConfig(Strict):
                 f"learner.gradients_per_version to {-(-interval // learners)}"
             )
         return self
+
+
+def _check_allreduce(cfg: TrainConfig) -> None:
+    """The collective binds to loopback (no port leaves the node), so every learner runs on the
+    owner's node, learner 0 in the owner's process."""
+    learners = cfg.topology.learners
+    if cfg.owner.publish_interval != 1 or cfg.learner.gradients_per_version != 1:
+        raise ValueError(
+            "owner.publish_interval and learner.gradients_per_version are for owner.combine "
+            "async: remove them with owner.combine allreduce"
+        )
+    if cfg.algo.batch_size < learners:
+        raise ValueError(
+            f"algo.batch_size ({cfg.algo.batch_size}) is smaller than topology.learners "
+            f"({learners}): each learner computes a share of the batch"
+        )
+    plan = placement(cfg)
+    node = next(n for n, procs in plan.items() if ("owner", 0) in procs)
+    away = [f"learner:{i}" for i in range(learners) if ("learner", i) not in plan[node]]
+    if away:
+        raise ValueError(
+            f"cluster.nodes: owner.combine allreduce reduces on the owner's node ({node}), but "
+            f"{', '.join(away[:4])} run elsewhere: place every learner on {node}, or use "
+            "owner.combine sync across nodes"
+        )
 
 
 def batch_shares(batch_size: int, learners: int) -> list[int]:

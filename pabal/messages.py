@@ -12,7 +12,7 @@ from typing import Generic, NamedTuple, TypeVar
 
 import numpy as np
 
-SCHEMA_VERSION = 5  # 5: EpisodeMessage.exploring_start
+SCHEMA_VERSION = 6  # 6: GroupMessage and ReadyMessage (owner.combine allreduce)
 
 A = TypeVar("A")
 B = TypeVar("B")
@@ -146,6 +146,25 @@ class FlowMessage:
 
     buffer: int
     credit: int
+
+
+@dataclass(frozen=True)
+class GroupMessage:
+    """The parameter owner's word on who reduces together (owner.combine allreduce): the
+    learners `members` (rank = position) form group `generation` of owner life `incarnation`,
+    meeting at the rendezvous store on loopback `port`."""
+
+    incarnation: int
+    generation: int
+    members: tuple[int, ...]
+    port: int
+
+
+@dataclass(frozen=True)
+class ReadyMessage:
+    """A learner outside any group, ready to join the next one (sent until it is in one)."""
+
+    learner: int
 
 
 @dataclass(frozen=True)

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 
 import numpy as np
 import torch
 
 from pabal.algo.dsac import DSACModel, compute_gradients
 from pabal.algo.flat import wire_tensor
-from pabal.messages import Batch, BatchReply, BatchRequest, Gradients, WeightsMessage
+from pabal.messages import Batch, Gradients, WeightsMessage
+from pabal.roles.batches import BatchSource
 from pabal.roles.rounds import RoundPlan
 from pabal.runtime.clock import WALL_CLOCK, Clock
 from pabal.transport.base import Channel, Subscription, Transport
@@ -48,8 +48,14 @@ class LearnerRole:
         self.model = model
         self.clock = clock
         self.transport = transport
-        self.num_buffers = num_buffers
-        self.batch_size = batch_size
+        self.batches = BatchSource(
+            transport,
+            first_buffer=index,
+            num_buffers=num_buffers,
+            batch_size=batch_size,
+            obs_dim=model.policy.net[0].in_features,
+            act_dim=model.policy.act_dim,
+        )
         self.device = model.log_alpha.device
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self.gradients_per_version = gradients_per_version  # async pacing
@@ -59,14 +65,12 @@ class LearnerRole:
         self.plan = plan
         self.shares_model = shares_model
         self._next_round = (-1, 0)  # sync: (incarnation, first round not yet sent)
-        self._pending: Callable[[], BatchReply | None] | None = None  # the next batch's request
         self._on_version: tuple[tuple[int, int], int] = ((-1, -1), 0)
         self._last_gradient_at = 0.0
         self.waiting = 0  # steps spent waiting for newer weights
         self.steps = 0
         self.starved = 0
-        self.rejected = 0
-        self._next_buffer = index % num_buffers
+        self._rejected_weights = 0
         group = plan.group_of(index) if plan else 0
         self.spare = group is None  # sync: a learner beyond the plan's groups computes nothing
         subscribed = not (shares_model or self.spare)
@@ -86,7 +90,7 @@ class LearnerRole:
             try:
                 self.model.load_weights(groups, latest.version, latest.incarnation)
             except (KeyError, ValueError):
-                self.rejected += 1
+                self._rejected_weights += 1
 
     def step(self) -> bool:
         """One batch -> one gradient message; False when no buffer had a batch to give."""
@@ -97,7 +101,7 @@ class LearnerRole:
         if round_ is None:
             self.waiting += 1
             return False
-        batch = self._fetch()
+        batch = self.batches.fetch()
         if batch is None:
             self.starved += 1
             return False
@@ -134,37 +138,15 @@ class LearnerRole:
         self._last_gradient_at = self.clock()
         self.steps += 1
 
-    def _fetch(self) -> Batch[np.ndarray] | None:
-        """A batch from the buffers in turn (None if none had one of the right shape). The next
-        request goes out before this one's batch is used, so its reply travels meanwhile."""
-        batch = None
-        for _ in range(self.num_buffers):
-            pending, self._pending = self._pending or self._ask_next_buffer(), None
-            reply = pending()
-            if reply is None or reply.batch is None:
-                continue
-            if self._fits(reply.batch):
-                batch = reply.batch
-                break
-            self.rejected += 1
-        self._pending = self._ask_next_buffer()
-        return batch
-
-    def _ask_next_buffer(self) -> Callable[[], BatchReply | None]:
-        index = self._next_buffer
-        self._next_buffer = (index + 1) % self.num_buffers
-        return self.transport.request(Channel.BATCH, index, BatchRequest(self.batch_size))
+    @property
+    def rejected(self) -> int:
+        """Weights and batches refused as not fitting the model."""
+        return self._rejected_weights + self.batches.rejected
 
     def _pace_expired(self) -> bool:
         """No newer weights for a while: the owner may have dropped our gradients, so go on
         rather than wait for a version that will not come."""
         return self.clock() - self._last_gradient_at > PACE_TIMEOUT_S
-
-    def _fits(self, batch: Batch[np.ndarray]) -> bool:
-        n, obs_dim = self.batch_size, self.model.policy.net[0].in_features
-        act_dim = self.model.policy.act_dim
-        shapes = [(n, obs_dim), (n, act_dim), (n,), (n, obs_dim), (n,)]
-        return all(x.shape == s for x, s in zip(batch, shapes, strict=True))
 
     def _to_torch(self, batch: Batch[np.ndarray]) -> Batch[torch.Tensor]:
         return Batch(*(torch.from_numpy(np.ascontiguousarray(x)).to(self.device) for x in batch))

@@ -26,7 +26,8 @@ class ParameterOwnerRole:
     """Turns gradients into updates; drops those computed on weights too old to trust.
 
     combine "async": each gradient is one update on arrival, if at most `max_staleness`
-    versions old. combine "sync": update v is the sample-weighted mean of round v's shares
+    versions old. combine "allreduce": the learners update the owner's model themselves
+    (`pabal.roles.reducing`); the owner takes no gradients and only sends the policy on. combine "sync": update v is the sample-weighted mean of round v's shares
     (`RoundPlan` says whose, on which weights). Rounds are applied in order, as soon as their
     shares are in (or `ROUND_TIMEOUT_S` after they could be); shares of rounds already applied
     are dropped.
@@ -38,7 +39,7 @@ class ParameterOwnerRole:
         optimizer: DSACOptimizer,
         transport: Transport,
         *,
-        combine: Literal["sync", "async"] = "sync",
+        combine: Literal["sync", "async", "allreduce"] = "sync",
         learners: int = 1,
         plan: RoundPlan | None = None,
         max_staleness: int = 0,
@@ -67,6 +68,7 @@ class ParameterOwnerRole:
         self._rounds: dict[int, dict[int, Gradients[np.ndarray]]] = {}
         self._first_share_at: dict[int, float] = {}
         self._current_since = 0.0  # when the current round became current
+        self._followed = model.version  # allreduce: the version the policy was last sent at
         self._inbox: Subscription[Gradients[np.ndarray]] = transport.subscribe(Channel.GRADIENTS)
 
     @property
@@ -75,6 +77,8 @@ class ParameterOwnerRole:
 
     def step(self) -> bool:
         """Take every gradient that has arrived, then close a sync round that waited too long."""
+        if self.combine == "allreduce":
+            return self._follow()
         messages = self._inbox.drain()
         for msg in messages:
             self.apply(msg)
@@ -86,6 +90,15 @@ class ParameterOwnerRole:
                 self._skip_round()
             self._close_complete_rounds()
         return bool(messages)
+
+    def _follow(self) -> bool:
+        """allreduce: the version moves under the owner; send the policy on at its interval."""
+        self.rejected += len(self._inbox.drain())  # no learner sends gradients
+        moved = self.version != self._followed
+        if moved and self.clock() - self._policy_sent_at >= self.policy_interval_s:
+            self.publish_policy()
+            self._followed = self.version
+        return False
 
     def apply(self, msg: Gradients[np.ndarray]) -> bool:
         """Accept a gradient (into an update or a pending round); False if dropped."""

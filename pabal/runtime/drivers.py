@@ -13,13 +13,15 @@ from typing import Any, Protocol
 import torch
 
 from pabal import builder, metrics
-from pabal.algo.dsac import DSACModel
+from pabal.algo.dsac import DSACModel, DSACOptimizer
 from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
 from pabal.config import TrainConfig
 from pabal.messages import EvalMessage, FlowMessage
 from pabal.roles.evaluator import Evaluation
+from pabal.roles.reducing import GroupCoordinator
 from pabal.runtime.clock import WALL_CLOCK, Clock
 from pabal.transport.base import Channel, Subscription, Transport
+from pabal.transport.collective import Collective, GlooCollective, SoloCollective, StoreHost
 
 # Weights are broadcast again after this long without an update.
 REPUBLISH_S = 0.5
@@ -444,6 +446,76 @@ class EvaluatorDriver:
 
 
 # The drivers whose rules are timed, and so read the process's clock.
+class ReducingLearnerDriver:
+    """A member of the learners' group (owner.combine allreduce): its own replica and optimizer,
+    or beside the parameter owner the owner's, with the rendezvous store and the coordinator
+    that forms the groups."""
+
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        index: int,
+        transport: Transport,
+        owner: OwnerDriver | None = None,
+        clock: Clock = WALL_CLOCK,
+    ):
+        # Below the heartbeat timeout: a member waiting on a stopped peer gives up in time
+        # to heartbeat, and is never itself taken for hung.
+        timeout_s = cfg.cluster.heartbeat_timeout_s / 2
+        self.owner = owner
+        coordinator, store = None, None
+        if owner is not None:
+            model, optimizer = owner.model, owner.role.optimizer
+            port = 0
+            if cfg.topology.learners > 1:
+                host_ = StoreHost(timeout_s)
+                port, store = host_.port, host_.store
+                self._store_host = host_  # the store lives as long as this process
+            coordinator = GroupCoordinator(transport, cfg.topology.learners, port, clock)
+        else:
+            env = builder.make_env(cfg.env)
+            model = builder.build_model(cfg, env, builder.resolve_device(cfg.run.device))
+            env.close()
+            optimizer = DSACOptimizer(model, total_updates=cfg.budget.updates)
+        collective: Collective = (
+            GlooCollective(timeout_s, store) if cfg.topology.learners > 1 else SoloCollective()
+        )
+        self.role = builder.build_reducing_learner(
+            cfg, index, model, optimizer, transport, collective, coordinator, clock
+        )
+
+    def step(self) -> bool:
+        did = self.role.step()
+        if self.owner is not None:
+            self.owner.role.last_stats = self.role.last_stats
+        return did
+
+    def counters(self) -> dict[str, float]:
+        r = self.role
+        return {
+            "updates": r.steps,
+            "weight_version": r.model.version,
+            "spare": 0.0,
+            "waiting": r.waiting,
+            "starved": r.starved,
+            "rejected": r.batches.rejected,
+            "group_size": len(r.members),
+            "groups_formed": r.groups_formed,
+            "failed_rounds": r.failed_rounds,
+            "collective_bytes": r.collective_bytes,
+        }
+
+    def save(self) -> dict[str, Any]:
+        return {"generator": self.role.generator.get_state(), "steps": self.role.steps}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.role.generator.set_state(state["generator"])
+        self.role.steps = int(state["steps"])
+
+    def finish(self, final: bool) -> None:
+        self.role.collective.leave()
+
+
 TIMED = ("buffer", "learner", "owner")
 DRIVERS: dict[str, type] = {
     "actor": ActorDriver,
@@ -463,6 +535,8 @@ def make_driver(
     clock: Clock = WALL_CLOCK,
 ) -> Driver:
     torch.set_num_threads(cfg.run.threads)
+    if role == "learner" and cfg.owner.combine == "allreduce":
+        return ReducingLearnerDriver(cfg, index, transport, clock=clock)
     if role == "actor":  # the one role whose start depends on its past lives
         return ActorDriver(cfg, index, transport, restarted=restarts > 0)
     if role in TIMED:
@@ -484,8 +558,12 @@ def host(
     owner: OwnerDriver | None = None
     for role, index in procs:
         if role == "learner" and owner is not None:
-            learner = LearnerDriver(cfg, index, transport, owner_model=owner.model, clock=clock)
-            drivers.append(learner)
+            if cfg.owner.combine == "allreduce":
+                drivers.append(ReducingLearnerDriver(cfg, index, transport, owner, clock))
+            else:
+                drivers.append(
+                    LearnerDriver(cfg, index, transport, owner_model=owner.model, clock=clock)
+                )
             continue
         drivers.append(make_driver(cfg, role, index, transport, restarts, clock))
         owner = drivers[-1] if role == "owner" else owner

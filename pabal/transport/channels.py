@@ -24,6 +24,8 @@ class Channel(StrEnum):
     EPISODES = "episodes"
     EVAL = "eval"
     FLOW = "flow"
+    GROUP = "group"
+    READY = "ready"
     HEARTBEAT = "heartbeat"
     CONTROL = "control"
 
@@ -80,6 +82,10 @@ CHANNELS: dict[Channel, ChannelSpec] = {
     Channel.EVAL: ChannelSpec(("evaluator",), ("launcher", "monitor"), messages.EvalMessage),
     # Sent on every change and again every FLOW_INTERVAL_S, so a lost one is soon repeated.
     Channel.FLOW: ChannelSpec(("buffer",), ("actor",), messages.FlowMessage, droppable=True),
+    # owner.combine allreduce: who forms the learners' next collective (pabal/roles/reducing.py),
+    # and the learners waiting to be in one.
+    Channel.GROUP: ChannelSpec(("owner",), ("learner",), messages.GroupMessage, keep_last=1),
+    Channel.READY: ChannelSpec(("learner",), ("owner",), messages.ReadyMessage, droppable=True),
     Channel.HEARTBEAT: ChannelSpec(
         ROLES, ("launcher", "monitor"), messages.Heartbeat, droppable=True
     ),

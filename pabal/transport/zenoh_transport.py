@@ -38,6 +38,8 @@ REQUEST_TIMEOUT_S = 2.0
 QUEUE_BYTES = 128 << 20
 PAYLOAD_OVERHEAD = 64  # bytes charged per queued payload, so that empty ones are bounded too
 PENDING_QUERIES = 64
+# Encoded bytes this process's session sent and received (messages, requests and replies).
+BYTES_OUT, BYTES_IN = "bytes_out", "bytes_in"
 # What `close` reports: inbound messages that did not decode, those pushed out undecoded, and
 # those that never arrived.
 INBOUND_LOSSES = ("rejected/", "wire_error/", "dropped/", "gaps/")
@@ -114,6 +116,7 @@ class ZenohSubscription:
         """Zenoh's thread: copy and enqueue, pushing out the oldest past the byte bound."""
         data = sample.payload.to_bytes()
         with self._lock:
+            self._counts[BYTES_IN] += len(data)
             self.payloads.append((str(sample.key_expr), data))
             self._bytes += len(data) + PAYLOAD_OVERHEAD
             while self._bytes > self.max_bytes and len(self.payloads) > 1:
@@ -216,7 +219,9 @@ class ZenohTransport:
             publisher = self._publisher(key_expr, channel)
             if channel not in DROPPABLE:
                 self._count_unrouted(key_expr, channel, publisher)
-            publisher.put(encode(message, self.run, self.origin, seq))
+            data = encode(message, self.run, self.origin, seq)
+            publisher.put(data)
+            self._counts[BYTES_OUT] += len(data)
         except zenoh.ZError:
             self._counts[f"send_failed/{channel.value}"] += 1
 
@@ -285,13 +290,17 @@ class ZenohTransport:
         reply = handler(request)
         seq = self._seq[key_expr]
         self._seq[key_expr] += 1
-        query.reply(key_expr, encode(reply, self.run, self.origin, seq))
+        encoded = encode(reply, self.run, self.origin, seq)
+        query.reply(key_expr, encoded)
+        self._counts[BYTES_IN] += len(data)
+        self._counts[BYTES_OUT] += len(encoded)
 
     def request(self, channel: Channel, index: int, payload: Any) -> Callable[[], Any | None]:
         key_expr = keys.key(self.run, channel, index)
         seq = self._seq[key_expr]
         self._seq[key_expr] += 1
         data = encode(payload, self.run, self.origin, seq)
+        self._counts[BYTES_OUT] += len(data)
         try:
             replies = self.session.get(key_expr, payload=data, timeout=self.request_timeout_s)
         except zenoh.ZError:
@@ -306,7 +315,9 @@ class ZenohTransport:
                     continue
                 try:
                     expected = CHANNELS[channel].reply
-                    return decode(reply.ok.payload.to_bytes(), expected, self.run).body
+                    data = reply.ok.payload.to_bytes()
+                    self._counts[BYTES_IN] += len(data)
+                    return decode(data, expected, self.run).body
                 except WireError as exc:
                     _count_rejected(self._counts, channel, exc)
         except zenoh.ZError:

@@ -1,0 +1,157 @@
+"""The learners' collective: a ring all-reduce among the learners of one node (torch.distributed's
+gloo), with membership that can change while the run goes on.
+
+Every learner holds a full replica and applies the same reduced gradient, so per update each
+moves about 2 x the gradient's bytes whatever the number of learners, and the parameter owner
+moves none (`pabal.roles.reducing`). Everything listens on the loopback interface only: the
+rendezvous store (a `TCPStore` in the parameter owner's process, on a socket this module binds)
+and gloo's pairs, so the collective opens no port that leaves the node.
+
+A collective never blocks longer than its `timeout_s`: a member that dies makes the others'
+operation fail at once (its sockets close), one that is stopped makes it time out. Either way
+the member sees False, leaves, and the group is formed anew (`GroupCoordinator`).
+"""
+
+from __future__ import annotations
+
+import datetime
+import io
+import socket
+from typing import Any, Protocol
+
+import torch
+import torch.distributed as dist
+
+LOOPBACK = "127.0.0.1"
+
+
+class Collective(Protocol):
+    """One learner's membership in a reducing group."""
+
+    rank: int
+    size: int
+
+    def join(self, port: int, prefix: str, rank: int, size: int) -> bool:
+        """Form the group `prefix` of `size` members as `rank`; False if it could not form."""
+
+    def all_reduce(self, tensor: torch.Tensor) -> bool:
+        """Sum `tensor` over the group in place; False (and out of the group) on any failure."""
+
+    def broadcast_state(self, state: dict[str, Any] | None) -> dict[str, Any] | None:
+        """Rank 0's `state` on every member (None on failure)."""
+
+    def leave(self) -> None: ...
+
+
+class SoloCollective:
+    """A group of one (single-process mode, or a cluster with one learner): nothing to reduce."""
+
+    rank, size = 0, 1
+
+    def join(self, port: int, prefix: str, rank: int, size: int) -> bool:
+        return rank == 0 and size == 1
+
+    def all_reduce(self, tensor: torch.Tensor) -> bool:
+        return True
+
+    def broadcast_state(self, state: dict[str, Any] | None) -> dict[str, Any] | None:
+        return state
+
+    def leave(self) -> None:
+        return None
+
+
+class GlooCollective:
+    """torch.distributed's gloo backend on loopback, one process group per formation."""
+
+    def __init__(self, timeout_s: float, store: dist.Store | None = None) -> None:
+        self.timeout = datetime.timedelta(seconds=timeout_s)
+        self._own_store = store  # the rendezvous host's own store (the owner's process)
+        self._group: Any = None
+        self.rank, self.size = 0, 0
+
+    def join(self, port: int, prefix: str, rank: int, size: int) -> bool:
+        self.leave()
+        try:
+            store = self._own_store or dist.TCPStore(
+                LOOPBACK, port, is_master=False, timeout=self.timeout, wait_for_workers=False
+            )
+            options = dist.ProcessGroupGloo._Options()
+            options._devices = [dist.ProcessGroupGloo.create_device(hostname=LOOPBACK)]
+            options._timeout = self.timeout
+            self._group = dist.ProcessGroupGloo(
+                dist.PrefixStore(prefix, store), rank, size, options
+            )
+        except (RuntimeError, ValueError) as exc:  # DistError subclasses RuntimeError
+            print(
+                f"collective: could not form {prefix} as {rank}/{size}: {_short(exc)}", flush=True
+            )
+            return False
+        self.rank, self.size = rank, size
+        return True
+
+    def all_reduce(self, tensor: torch.Tensor) -> bool:
+        return self._run(lambda g: g.allreduce([tensor]))
+
+    def broadcast_state(self, state: dict[str, Any] | None) -> dict[str, Any] | None:
+        """torch.save bytes, length first: the state's layout need not be known in advance."""
+        data = _to_bytes(state) if self.rank == 0 else b""
+        length = torch.tensor([len(data)], dtype=torch.int64)
+        if not self._run(lambda g: g.broadcast([length])):
+            return None
+        buffer = (
+            torch.frombuffer(bytearray(data), dtype=torch.uint8)
+            if self.rank == 0
+            else torch.empty(int(length), dtype=torch.uint8)
+        )
+        if not self._run(lambda g: g.broadcast([buffer])):
+            return None
+        if self.rank == 0:
+            return state
+        return torch.load(io.BytesIO(buffer.numpy().tobytes()), weights_only=True)
+
+    def leave(self) -> None:
+        """Drop the group; a pending operation has ended by then (it failed or timed out)."""
+        self._group = None
+        self.rank, self.size = 0, 0
+
+    def _run(self, start: Any) -> bool:
+        if self._group is None:
+            return False
+        try:
+            start(self._group).wait()
+        except RuntimeError as exc:
+            print(f"collective: left the group: {_short(exc)}", flush=True)
+            self.leave()
+            return False
+        return True
+
+
+class StoreHost:
+    """The rendezvous store, served from a socket bound to loopback (so it never listens on
+    another interface), in the process that forms the groups."""
+
+    def __init__(self, timeout_s: float) -> None:
+        self._socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._socket.bind((LOOPBACK, 0))
+        self._socket.listen(64)
+        self.port = self._socket.getsockname()[1]
+        self.store = dist.TCPStore(
+            LOOPBACK,
+            self.port,
+            is_master=True,
+            master_listen_fd=self._socket.fileno(),
+            wait_for_workers=False,
+            timeout=datetime.timedelta(seconds=timeout_s),
+            use_libuv=False,  # the listening socket is ours, not the store's
+        )
+
+
+def _to_bytes(state: dict[str, Any] | None) -> bytes:
+    out = io.BytesIO()
+    torch.save(state, out)
+    return out.getvalue()
+
+
+def _short(exc: BaseException) -> str:
+    return " ".join(str(exc).split())[:160]
