@@ -27,8 +27,9 @@ class ParameterOwnerRole:
 
     combine "async": each gradient is one update on arrival, if at most `max_staleness`
     versions old. combine "allreduce": the learners update the owner's model themselves
-    (`pabal.roles.reducing`); the owner takes no gradients and only sends the policy on. combine "sync": update v is the sample-weighted mean of round v's shares
-    (`RoundPlan` says whose, on which weights). Rounds are applied in order, as soon as their
+    (`pabal.roles.reducing`); the owner takes no gradients and only sends the policy on.
+    combine "sync": update v is the sample-weighted mean of round v's shares (`RoundPlan` says
+    whose, on which weights). Rounds are applied in order, as soon as their
     shares are in (or `ROUND_TIMEOUT_S` after they could be); shares of rounds already applied
     are dropped.
     """
