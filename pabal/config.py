@@ -7,6 +7,7 @@ from. `load_config` is the single entry point; `ConfigError` carries one printab
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 from typing import Any, Literal
@@ -157,6 +158,10 @@ class OwnerConfig(Strict):
     # 1 keeps at most rounds_in_flight learners computing at once (a small machine); more
     # splits each batch (many cores).
     learners_per_round: int | None = Field(default=None, ge=1)
+    # allreduce only (default: the owner's node's cores): learners that compute at once. The
+    # others stand by and join when a member is lost: on 2 cores, 6 learners computing a sixth
+    # of each batch each are slower than 2 computing half (docs/scaling.md).
+    group_size: int | None = Field(default=None, ge=1)
     # async only: broadcast weights every k applied updates (sync sends every version).
     publish_interval: int = Field(default=1, ge=1)
     # async only (default 32): drop gradients computed on weights more than this many versions
@@ -195,7 +200,7 @@ class OwnerConfig(Strict):
 COMBINE_KEYS: dict[str, dict[str, int]] = {
     "sync": {"rounds_in_flight": 2, "learners_per_round": 1},
     "async": {"max_staleness": 32},
-    "allreduce": {},
+    "allreduce": {"group_size": None},
 }
 
 
@@ -444,6 +449,12 @@ def _check_allreduce(cfg: TrainConfig) -> None:
             f"{', '.join(away[:4])} run elsewhere: place every learner on {node}, or use "
             "owner.combine sync across nodes"
         )
+
+
+def group_size(cfg: TrainConfig) -> int:
+    """owner.combine allreduce: how many learners compute at once on this node."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return min(cfg.topology.learners, cfg.owner.group_size or cores or 1)
 
 
 def batch_shares(batch_size: int, learners: int) -> list[int]:

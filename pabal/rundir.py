@@ -36,9 +36,15 @@ EVENT_LINES: dict[str, str] = {
     "error": "error: {message}",
     "stop": "stop at updates={updates} env_steps={env_steps}",
     "node_stopped": "node {node}: stopped",
+    "standby": (
+        "{computing} of {learners} learners compute at once (owner.group_size; {cores} cores "
+        "here): the others stand by to replace a lost one"
+    ),
 }
 # Fields readers count with: whole numbers in every event that has them.
-COUNT_FIELDS = frozenset({"updates", "env_steps", "processes", "restarts", "code"})
+COUNT_FIELDS = frozenset(
+    {"updates", "env_steps", "processes", "restarts", "code", "computing", "learners", "cores"}
+)
 SESSION_STARTS = frozenset({"start", "node_started"})
 SESSION_ENDS = frozenset({"stop", "node_stopped"})
 

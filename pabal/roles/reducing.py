@@ -51,10 +51,17 @@ class GroupCoordinator:
     """Learner 0's half of membership: who is ready, when to form the next group, whom to let in."""
 
     def __init__(
-        self, transport: Transport, learners: int, port: int, clock: Clock = WALL_CLOCK
+        self,
+        transport: Transport,
+        learners: int,
+        port: int,
+        clock: Clock = WALL_CLOCK,
+        max_members: int | None = None,
     ) -> None:
         self.transport = transport
         self.learners = learners
+        # Learners beyond this stand by (ready, outside the group) to replace a lost member.
+        self.max_members = max_members or learners
         self.port = port
         self.clock = clock
         self.generation = 0
@@ -73,16 +80,17 @@ class GroupCoordinator:
         return sorted(i for i, t in self._ready_at.items() if now - t <= READY_FRESH_S)
 
     def newcomers(self, members: tuple[int, ...]) -> bool:
-        """A ready learner outside the running group: re-form to let it in."""
-        return any(i not in members for i in self.ready())
+        """A ready learner outside the running group, and room for it: re-form to let it in."""
+        room = len(members) < self.max_members
+        return room and any(i not in members for i in self.ready())
 
     def form(self, incarnation: int) -> GroupMessage | None:
         """The next group, once every learner is ready or FORM_WAIT_S has passed."""
         now = self.clock()
         if self._groupless_since is None:
             self._groupless_since = now
-        ready = self.ready()
-        if len(ready) < self.learners - 1 and now - self._groupless_since < FORM_WAIT_S:
+        ready = self.ready()[: self.max_members - 1]
+        if len(ready) < self.max_members - 1 and now - self._groupless_since < FORM_WAIT_S:
             return None
         self.generation += 1
         group = GroupMessage(incarnation, self.generation, (0, *ready), self.port)

@@ -15,7 +15,7 @@ import torch
 from pabal import builder, metrics
 from pabal.algo.dsac import DSACModel, DSACOptimizer
 from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
-from pabal.config import TrainConfig
+from pabal.config import TrainConfig, group_size
 from pabal.messages import EvalMessage, FlowMessage
 from pabal.roles.evaluator import Evaluation
 from pabal.roles.reducing import GroupCoordinator
@@ -471,7 +471,9 @@ class ReducingLearnerDriver:
                 host_ = StoreHost(timeout_s)
                 port, store = host_.port, host_.store
                 self._store_host = host_  # the store lives as long as this process
-            coordinator = GroupCoordinator(transport, cfg.topology.learners, port, clock)
+            coordinator = GroupCoordinator(
+                transport, cfg.topology.learners, port, clock, max_members=group_size(cfg)
+            )
         else:
             env = builder.make_env(cfg.env)
             model = builder.build_model(cfg, env, builder.resolve_device(cfg.run.device))
@@ -495,7 +497,7 @@ class ReducingLearnerDriver:
         return {
             "updates": r.steps,
             "weight_version": r.model.version,
-            "spare": 0.0,
+            "spare": float(not r.in_group),  # standing by, or between groups
             "waiting": r.waiting,
             "starved": r.starved,
             "rejected": r.batches.rejected,

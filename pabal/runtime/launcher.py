@@ -7,6 +7,7 @@ telemetry, shows progress, and ends the run at the budget by telling every proce
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 import time
@@ -15,10 +16,10 @@ from pathlib import Path
 
 import zenoh
 
-from pabal.config import ConfigError, TrainConfig, placement, processes
+from pabal.config import ConfigError, TrainConfig, group_size, placement, processes
 from pabal.messages import FINISH, STOP, Control, Heartbeat
 from pabal.progress import TrainingProgress
-from pabal.rundir import RunDir
+from pabal.rundir import Event, RunDir
 from pabal.runtime.liveness import Liveness
 from pabal.runtime.recorder import Recorder
 from pabal.runtime.signals import StopRequest
@@ -105,6 +106,19 @@ class Launcher:
             name = process_name(procs)
             self.supervisor.add(name, argv, logs / f"{name.replace(':', '-')}.log")
 
+    def _say_who_stands_by(self) -> None:
+        """allreduce with more learners than the group takes: one line, so that adding
+        learners never slows a run without a word."""
+        cfg = self.cfg
+        if cfg.owner.combine != "allreduce" or ("owner", 0) not in placement(cfg)[self.node]:
+            return
+        computing, learners = group_size(cfg), cfg.topology.learners
+        if computing < learners:
+            cores = len(os.sched_getaffinity(0))
+            fields = {"computing": computing, "learners": learners, "cores": cores}
+            self.run_dir.event("standby", **fields)
+            print(f"pabal-launch: {Event('standby', fields).line()}", flush=True)
+
     def run(self) -> int:
         self._stop = StopRequest()
         self._add_processes()
@@ -128,6 +142,7 @@ class Launcher:
         progress = TrainingProgress(self.cfg, enabled=self.cfg.run.progress and self.leader)
         code = EXIT_OK
         self.run_dir.event("node_started", node=self.node, processes=len(self.supervisor.children))
+        self._say_who_stands_by()
         try:
             with progress:
                 code = self._loop(transport, control, recorder, progress)

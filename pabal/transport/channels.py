@@ -84,7 +84,9 @@ CHANNELS: dict[Channel, ChannelSpec] = {
     Channel.FLOW: ChannelSpec(("buffer",), ("actor",), messages.FlowMessage, droppable=True),
     # owner.combine allreduce: who forms the learners' next collective (pabal/roles/reducing.py),
     # and the learners waiting to be in one.
-    Channel.GROUP: ChannelSpec(("owner",), ("learner",), messages.GroupMessage, keep_last=1),
+    Channel.GROUP: ChannelSpec(
+        ("owner",), ("learner",), messages.GroupMessage, keep_last=1, droppable=True
+    ),
     Channel.READY: ChannelSpec(("learner",), ("owner",), messages.ReadyMessage, droppable=True),
     Channel.HEARTBEAT: ChannelSpec(
         ROLES, ("launcher", "monitor"), messages.Heartbeat, droppable=True

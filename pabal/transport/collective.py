@@ -132,18 +132,19 @@ class StoreHost:
     another interface), in the process that forms the groups."""
 
     def __init__(self, timeout_s: float) -> None:
-        self._socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self._socket.bind((LOOPBACK, 0))
-        self._socket.listen(64)
-        self.port = self._socket.getsockname()[1]
+        listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        listener.bind((LOOPBACK, 0))
+        listener.listen(64)
+        self.port = listener.getsockname()[1]
+        # The store owns the socket from here: were Python to close it first (at exit), the
+        # store's thread would abort the process.
         self.store = dist.TCPStore(
             LOOPBACK,
             self.port,
             is_master=True,
-            master_listen_fd=self._socket.fileno(),
+            master_listen_fd=listener.detach(),
             wait_for_workers=False,
             timeout=datetime.timedelta(seconds=timeout_s),
-            use_libuv=False,  # the listening socket is ours, not the store's
         )
 
 

@@ -260,3 +260,17 @@ def test_members_stop_at_the_budget():
 
 def _torch(b: Batch) -> Batch:
     return Batch(*(torch.from_numpy(x) for x in b))
+
+
+def test_learners_beyond_the_group_size_stand_by_and_replace_a_lost_member():
+    transport = InProcTransport()
+    coordinator = GroupCoordinator(transport, learners=4, port=5, max_members=2)
+    for i in (3, 1, 2):
+        transport.publish(Channel.READY, ReadyMessage(i))
+    coordinator.poll()
+    group = coordinator.form(incarnation=1)
+    assert group is not None and group.members == (0, 1)  # no wait: the group is full
+    transport.publish(Channel.READY, ReadyMessage(3))  # a standby, still ready
+    coordinator.poll()
+    assert not coordinator.newcomers(group.members)  # no room: the group goes on
+    assert coordinator.form(incarnation=1).members == (0, 3)  # member 1 lost: 3 takes its place

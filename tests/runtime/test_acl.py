@@ -24,14 +24,21 @@ def sends(identity: str) -> set[Channel]:
 
 def test_each_identity_sends_only_its_channels():
     assert sends("actor") == {Channel.TRANSITIONS, Channel.EPISODES, Channel.HEARTBEAT}
-    assert sends("learner") == {Channel.BATCH, Channel.GRADIENTS, Channel.HEARTBEAT}
+    assert sends("learner") == {
+        Channel.BATCH,
+        Channel.GRADIENTS,
+        Channel.READY,
+        Channel.HEARTBEAT,
+    }
     # The owner's process hosts learner 0: it also asks buffers for batches.
     assert sends("owner") == {
         Channel.WEIGHTS,
         Channel.POLICY,
+        Channel.GROUP,
         Channel.HEARTBEAT,
         Channel.BATCH,
         Channel.GRADIENTS,
+        Channel.READY,
     }
     assert sends("launcher") == {Channel.CONTROL}
     assert sends("monitor") == set()
