@@ -72,7 +72,7 @@ def sample_counters(
         time.sleep(0.2)
         for hb in sub.drain():
             if hb.state == "running":
-                latest[(hb.role, hb.index)] = hb.counters
+                latest[(hb.role, hb.index)] = {**hb.counters, "pid": hb.pid}
         if time.monotonic() > deadline + 30:
             raise RuntimeError(f"no heartbeat from {need} within {seconds + 30:.0f}s")
     t.close()

@@ -41,6 +41,9 @@ MODES = {  # name -> --set overrides
     "6/4/6-lockstep-1": [*DEFAULT, *LOCKSTEP, "owner.learners_per_round=1"],  # learner 0 alone
     "6/4/6-4-in-flight": [*DEFAULT, "owner.combine=sync", "owner.rounds_in_flight=4"],
     "6/4/6-async": [*DEFAULT, "owner.combine=async"],
+    # The learners reduce among themselves (as many compute as the node has cores).
+    "1/1/2-allreduce": [*ONE, "topology.learners=2", "owner.combine=allreduce"],
+    "6/4/6-allreduce": [*DEFAULT, "owner.combine=allreduce"],
 }
 
 

@@ -26,6 +26,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import torch
 import yaml
@@ -38,8 +39,10 @@ from pabal.rundir import RunDir
 from pabal.single import SingleProcessTrainer
 from pabal.testing.ports import free_port
 
-console = Console()
+console = Console(width=160)
 DEFAULT_TOPOLOGIES = "single,1/1/1,1/1/2,2/2/4,6/4/6"
+# Learner counts the model extrapolates to, with a core each, on one node's ring.
+PREDICTED = (1, 2, 4, 6, 16, 64, 256)
 
 
 def cpu_name() -> str:
@@ -47,6 +50,27 @@ def cpu_name() -> str:
         if line.startswith("model name"):
             return line.split(":", 1)[1].strip()
     return platform.processor() or "unknown CPU"
+
+
+def tree_cpu(root: int) -> dict[int, float]:
+    """CPU seconds (user + system) of `root` and every process below it, by pid."""
+    ticks = os.sysconf("SC_CLK_TCK")
+    parent, cpu = {}, {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parent[int(entry.name)] = int(fields[1])
+        cpu[int(entry.name)] = (int(fields[11]) + int(fields[12])) / ticks
+    out, todo = {}, [root]
+    while todo:
+        pid = todo.pop()
+        out[pid] = cpu.get(pid, 0.0)
+        todo += [c for c, p in parent.items() if p == pid]
+    return out
 
 
 def bare_rate(batch: int, device: str, seconds: float = 5.0) -> float:
@@ -76,6 +100,66 @@ def bare_rate(batch: int, device: str, seconds: float = 5.0) -> float:
         opt.apply(compute_gradients(model, b, gen))
         n += 1
     return n / (time.perf_counter() - t0)
+
+
+def _ring_member(rank: int, size: int, port: int, numels: list[int], out: Any) -> None:
+    from pabal.transport.collective import GlooCollective
+
+    torch.set_num_threads(1)
+    collective = GlooCollective(timeout_s=30.0)
+    assert collective.join(port, "probe", rank, size)
+    for numel in numels:
+        x, times = torch.randn(numel), []
+        for _ in range(60):
+            t = time.perf_counter()
+            collective.all_reduce(x)
+            times.append(time.perf_counter() - t)
+        if rank == 0:
+            out[numel] = sorted(times)[len(times) // 2]
+
+
+def ring_seconds(numels: list[int]) -> dict[int, float]:
+    """p50 seconds of a two-member gloo all-reduce of each size, in spawned processes."""
+    import multiprocessing as mp
+
+    from pabal.transport.collective import StoreHost
+
+    host = StoreHost(30.0)
+    ctx = mp.get_context("spawn")
+    out = ctx.Manager().dict()
+    procs = [
+        ctx.Process(target=_ring_member, args=(r, 2, host.port, numels, out)) for r in range(2)
+    ]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+    return dict(out)
+
+
+class Model:
+    """updates/s of n learners computing shares of batch b on C cores:
+        min(C / (n c(b/n) + w), 1 / (c(b/n) + r(n)))
+    the CPU bound (every process's CPU per update must fit in the cores) and the round's
+    critical path (a share's compute, then the ring). c(m): the bare loop's seconds per update
+    on m samples; w: CPU per update of everything but the learners' compute (measured on 1/1/1);
+    r(n) = 2 (n - 1) (alpha + S / (n beta)), the ring's 2 (n - 1) steps of S / n bytes, alpha
+    and beta fitted to a two-member ring of two sizes."""
+
+    def __init__(self, compute: dict[int, float], ring: dict[int, float], numel: int) -> None:
+        self.compute, self.numel = compute, numel
+        (small, t_small), (large, t_large) = sorted(ring.items())
+        # r(2) = 2 (alpha + 4 numel / (2 beta)) at each size
+        self.per_byte = max((t_large - t_small) / (2 * 4 * (large - small) / 2), 0.0)
+        self.alpha = max(t_small / 2 - self.per_byte * 4 * small / 2, 0.0)
+        self.w = 0.0
+
+    def ring(self, n: int) -> float:
+        return 0.0 if n == 1 else 2 * (n - 1) * (self.alpha + self.per_byte * 4 * self.numel / n)
+
+    def updates_per_s(self, n: int, batch: int, cores: int) -> float:
+        c = self.compute[-(-batch // n)]
+        return min(cores / (n * c + self.w), 1 / (c + self.ring(n)))
 
 
 def config(root: Path, topology: str, exchange: str, batch: int, device: str, port: int) -> dict:
@@ -129,14 +213,22 @@ def run_cluster(
                 first = sample_counters(endpoint, 2.0)
                 if first.get(("owner", 0), {}).get("updates", 0) > 50:
                     break
-            t0 = time.monotonic()
+            cpu0, t0 = tree_cpu(proc.pid), time.monotonic()
             time.sleep(seconds)
             last = sample_counters(endpoint, 2.0)
-            dt = time.monotonic() - t0 + 2.0
+            cpu1, dt = tree_cpu(proc.pid), time.monotonic() - t0 + 2.0
         finally:
             proc.send_signal(2)
             proc.wait(120)
-    return rates(first, last, dt) | {"processes": count}
+    out = rates(first, last, dt) | {"processes": count}
+    used = {pid: cpu1[pid] - cpu0.get(pid, 0.0) for pid in cpu1}
+    learners = {int(c.get("pid", -1)) for k, c in last.items() if k[0] == "learner"}
+    updates = max(out["updates/s"] * dt, 1.0)
+    # CPU per update of everything but the learners' compute (learner 0 shares the owner's
+    # process: its compute is counted with the other learners' through the bare loop's rate)
+    out["cpu/update"] = sum(used.values()) / updates
+    out["learner cpu/update"] = sum(v for p, v in used.items() if p in learners) / updates
+    return out
 
 
 def rates(first: dict, last: dict, dt: float) -> dict[str, float]:
@@ -171,6 +263,35 @@ def topologies(requested: str) -> list[str]:
     return out
 
 
+def prediction_table(model: Model, batch: int) -> Table:
+    """The model with a core for every learner (no CPU bound), on this node's ring."""
+    table = Table(title=f"the model with a core per learner, batch {batch}, this CPU's c and ring")
+    for col in ("learners", "c(b/n) ms", "r(n) ms", "updates/s", "/ one learner"):
+        table.add_column(col, justify="right")
+    one = 1 / model.compute[batch]
+    for n in PREDICTED:
+        c, r = model.compute[-(-batch // n)], model.ring(n)
+        u = 1 / (c + r)
+        table.add_row(str(n), f"{1e3 * c:.1f}", f"{1e3 * r:.1f}", f"{u:.0f}", f"{u / one:.2f}")
+    return table
+
+
+def reduced_numel() -> int:
+    """Floats one round reduces, averaged over the policy delay (the policy every 2nd round)."""
+    from bench_learner import HIGH, LOW, OBS
+
+    from pabal.algo.dsac import DSACModel
+    from pabal.config import AlgoConfig
+
+    flat = DSACModel(OBS, LOW, HIGH, AlgoConfig(hidden_layers=5)).flat
+    always = flat["critic"].numel() + flat["mean_std"].numel()
+    return always + (flat["policy"].numel() + flat["log_alpha"].numel()) // 2
+
+
+def computing(topology: str, cores: int) -> int:
+    return 1 if topology == "single" else min(int(topology.split("/")[2]), cores)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=15.0)
@@ -179,23 +300,42 @@ def main() -> None:
     parser.add_argument("--topologies", default=DEFAULT_TOPOLOGIES)
     parser.add_argument("--exchanges", default="allreduce,sync")
     args = parser.parse_args()
-    cores = os.cpu_count() or 1
+    cores = len(os.sched_getaffinity(0))
     started = time.monotonic()
-    bare = bare_rate(args.batch, args.device)
+    tops = topologies(args.topologies)
+    shares = {-(-args.batch // computing(t, cores)) for t in tops} | {args.batch}
+    shares |= {-(-args.batch // n) for n in PREDICTED}
+    compute = {m: 1 / bare_rate(m, args.device, 3.0) for m in sorted(shares)}
+    numel = reduced_numel()
+    model = Model(compute, ring_seconds([numel // 8, numel]), numel)
+    bare = 1 / compute[args.batch]
+    console.print(
+        f"bare loop, one thread: {', '.join(f'{m}: {1e3 * c:.1f} ms' for m, c in compute.items())}"
+        f" per update; ring of 2: alpha {1e3 * model.alpha:.2f} ms, "
+        f"{1e3 * model.per_byte * 1e6:.2f} ms/MB"
+    )
     table = Table(
         title=f"batch {args.batch}, {args.device}, {cpu_name()}, {cores} cores; "
         f"bare loop {bare:.1f} updates/s on one thread"
     )
-    cols = ("topology", "exchange", "processes", "updates/s", "env steps/s", "stale")
-    for col in (*cols, "owner kB/update", "learner kB/update", "vs single", "efficiency"):
+    cols = ("topology", "exchange", "processes", "updates/s", "model", "env steps/s", "stale")
+    for col in (*cols, "owner kB/upd", "learner kB/upd", "CPU ms/upd", "vs single", "effic."):
         table.add_column(col, justify="right")
     single = run_single(args.batch, args.device, args.seconds)
-    for topology in topologies(args.topologies):
+    for topology in tops:
         for exchange in ["-"] if topology == "single" else args.exchanges.split(","):
             r = (
                 single
                 if topology == "single"
                 else run_cluster(topology, exchange, args.batch, args.device, args.seconds)
+            )
+            n = computing(topology, cores)
+            if (topology, exchange) == ("1/1/1", "allreduce"):
+                model.w = max(r["cpu/update"] - compute[args.batch], 0.0)
+            predicted = (
+                f"{model.updates_per_s(n, args.batch, cores):.1f}"
+                if exchange == "allreduce" and model.w > 0
+                else ""
             )
             used = min(cores, int(r["processes"]))
             table.add_row(
@@ -203,15 +343,21 @@ def main() -> None:
                 exchange,
                 str(int(r["processes"])),
                 f"{r['updates/s']:.1f}",
+                predicted,
                 f"{r['env_steps/s']:.0f}",
                 f"{r.get('stale', 0.0):.1%}",
                 f"{r.get('owner B/update', 0.0) / 1e3:.0f}",
                 f"{r.get('learner B/update', 0.0) / 1e3:.0f}",
+                f"{1e3 * r['cpu/update']:.1f}" if "cpu/update" in r else "",
                 f"{r['updates/s'] / single['updates/s']:.2f}x",
                 f"{r['updates/s'] / (used * bare):.2f}",
             )
     console.print(table)
-    console.print(f"{time.monotonic() - started:.0f} s in all")
+    console.print(prediction_table(model, args.batch))
+    console.print(
+        f"model: w = {1e3 * model.w:.1f} ms of CPU per update besides the learners' compute "
+        f"(from 1/1/1 allreduce); {time.monotonic() - started:.0f} s in all"
+    )
 
 
 if __name__ == "__main__":
