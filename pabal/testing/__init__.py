@@ -1,1 +1,1 @@
-"""Harnesses for tests and benchmarks: scripted drivers and tiny configs."""
+"""Harnesses for tests and benchmarks: scripted drivers, tiny configs, damaged checkpoints."""
