@@ -19,7 +19,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import torch
+# torch is imported where a checkpoint is written or loaded: readers of the index alone
+# (pabal-monitor, the run directory) stay light.
 
 INDEX = "latest.json"
 BEST = "best.pt"  # the policy that did best on the validation scenes (written by the evaluator)
@@ -58,7 +59,7 @@ class Recovery:
         """One line: where the run continues, and why not from the index's newest."""
         where = f"resuming from {self.entry.file} (updates {self.entry.updates:,})"
         found = f": {'; '.join(self.problems)}" if self.problems else ""
-        rebuilt = f"; {INDEX} rebuilt from the checkpoints that verify" if self.rebuilt else ""
+        rebuilt = f"; rewrote {INDEX} from the checkpoints that verify" if self.rebuilt else ""
         return where + found + rebuilt
 
 
@@ -107,6 +108,8 @@ def _save_atomic(path: Path, state: dict[str, Any]) -> str:
     """torch.save to a temporary file, fsync, write its digest beside it, rename over `path`;
     on failure nothing changes (the temporary file is removed) and the OSError propagates.
     Returns the SHA-256."""
+    import torch
+
     tmp = path.with_name(path.name + ".tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -124,13 +127,15 @@ def _save_atomic(path: Path, state: dict[str, Any]) -> str:
 
 
 def load_best(directory: Path) -> dict[str, Any]:
+    import torch
+
     path = directory / BEST
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no best policy yet (written at an evaluation)") from None
     except Exception as exc:
-        raise CheckpointError(f"{path}: unreadable ({_reason(exc)})"[:200]) from None
+        raise CheckpointError(f"{path}: unreadable ({_reason(exc)})") from None
 
 
 def load_latest(directory: Path) -> dict[str, Any]:
@@ -220,6 +225,8 @@ def _candidates(directory: Path, listed: list[Entry]) -> list[tuple[str, set[str
 def _verify(path: Path, digests: set[str]) -> tuple[dict[str, Any], str]:
     """The checkpoint at `path` and its digest, if it matches every digest recorded for it
     and loads."""
+    import torch
+
     if not path.is_file():
         raise CheckpointError("missing")
     actual = _sha256(path)
@@ -228,7 +235,7 @@ def _verify(path: Path, digests: set[str]) -> tuple[dict[str, Any], str]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # a corrupt or disallowed file
-        raise CheckpointError(_reason(exc)[:200]) from None
+        raise CheckpointError(f"does not load ({_reason(exc)})") from None
     if not isinstance(state, dict):
         raise CheckpointError(f"holds a {type(state).__name__}, not a checkpoint")
     return state, actual
@@ -287,7 +294,8 @@ def _read_digest(path: Path) -> str | None:
 
 
 def _reason(exc: Exception) -> str:
-    text = " ".join(str(exc).split())
+    """The exception's type and first sentence, at most about a line's worth."""
+    text = " ".join(str(exc).split()).split(". ")[0][:100]
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 

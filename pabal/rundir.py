@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pabal.checkpoint import INDEX
 from pabal.config import ConfigError, TrainConfig, dump_config, load_config
 
 # Every event a run records and its line in train.log; the fields are the placeholders.
@@ -84,9 +85,10 @@ class RunDir:
             probe.unlink()
         except OSError as exc:
             raise ConfigError(f"run.dir: cannot write in {root} ({exc.strerror})") from None
-        if not resume and (self.checkpoints / "latest.json").exists():
+        if not resume and holds_checkpoints(root):
             raise ConfigError(
-                f"run.name: {root} already holds a run; pass --resume or pick another run.name"
+                f"run.name: {root} already holds a run; pass --resume to continue it, --fresh "
+                "to start it over, or pick another run.name"
             )
         self.started = time.time()
         self._metrics = open(root / "metrics.csv", "a", newline="")  # noqa: SIM115 (held for the run)
@@ -154,6 +156,27 @@ class RunDir:
         self._events.close()
         if self._tb is not None:
             self._tb.close()
+
+
+def holds_checkpoints(root: Path) -> bool:
+    """Whether the run directory `root` holds a checkpoint or an index of them (whole or not)."""
+    directory = root / "checkpoints"
+    return (directory / INDEX).exists() or any(directory.glob("ckpt-*.pt"))
+
+
+def set_aside(root: Path) -> Path | None:
+    """Move an earlier run's directory to `<name>.old-<n>` (the first n free), so that a fresh
+    start deletes nothing; None when there was none."""
+    if not root.is_dir() or not any(root.iterdir()):
+        return None
+    n = 1
+    while (aside := root.with_name(f"{root.name}.old-{n}")).exists():
+        n += 1
+    try:
+        root.rename(aside)
+    except OSError as exc:
+        raise ConfigError(f"--fresh: cannot move {root} to {aside} ({exc.strerror})") from None
+    return aside
 
 
 def _tensorboard_writer(path: Path) -> Any:

@@ -11,7 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from pabal.config import ConfigError, TrainConfig, load_config
+from pabal.config import ConfigError, TrainConfig, load_config, placement
+from pabal.rundir import RunDir, set_aside
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -31,10 +32,18 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         metavar="KEY=VALUE",
         help="override a config value, e.g. --set algo.gamma=0.98 (repeatable)",
     )
-    parser.add_argument(
+    start = parser.add_mutually_exclusive_group()
+    start.add_argument(
         "--resume",
         action="store_true",
-        help="continue the run named by the config from its last checkpoint and saved config",
+        help="continue the run named by the config from its newest checkpoint that verifies, "
+        "with its saved config",
+    )
+    start.add_argument(
+        "--fresh",
+        action="store_true",
+        help="start the run named by the config over; a run already in its directory is moved "
+        "to <name>.old-N, not deleted",
     )
     parser.add_argument(
         "--node",
@@ -49,8 +58,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def resolve(args: argparse.Namespace) -> TrainConfig:
     cfg = load_config(args.config, args.overrides)
     if args.resume:
-        from pabal.rundir import RunDir
-
         cfg = RunDir.load_config(cfg.run.dir / cfg.run.name, args.overrides)
     return cfg
 
@@ -62,9 +69,10 @@ def main(argv: list[str] | None = None) -> int:
         node = _node(cfg, args.node)
         if args.dry_run:
             return _dry_run(cfg)
+        run_dir = _open_run_dir(cfg, node, args.resume, args.fresh)
         if cfg.mode == "cluster":
-            return _launch_cluster(cfg, node, args.resume)
-        return _train(cfg, args.resume)
+            return _launch_cluster(cfg, node, run_dir)
+        return _train(cfg, run_dir)
     except ConfigError as exc:
         print(f"pabal-launch: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -95,14 +103,45 @@ def _dry_run(cfg: TrainConfig) -> int:
     return EXIT_OK
 
 
-def _launch_cluster(cfg: TrainConfig, node: str, resume: bool) -> int:
-    from pabal.rundir import RunDir
-    from pabal.runtime.launcher import Launcher, check_listen_free
+def _open_run_dir(cfg: TrainConfig, node: str, resume: bool, fresh: bool) -> RunDir:
+    """The run's directory, after what `--fresh` and `--resume` ask for: an earlier run moved
+    aside; the checkpoints verified, on the node whose owner writes them. Either says what it
+    did in one line."""
+    root = cfg.run.dir / cfg.run.name
+    if cfg.mode == "cluster" and node == cfg.cluster.leader:
+        from pabal.runtime.launcher import check_listen_free
 
-    if node == cfg.cluster.leader:
         check_listen_free(cfg)
-    run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=resume)
+    if fresh and (aside := set_aside(root)) is not None:
+        print(f"pabal-launch: {root} held a run: moved to {aside}", file=sys.stderr)
+    if resume and (cfg.mode == "single" or ("owner", 0) in placement(cfg)[node]):
+        note = _resume_from(root / "checkpoints")
+        if note is not None:
+            print(f"pabal-launch: {note}", file=sys.stderr)
+    run_dir = RunDir(root, resume=resume)
     run_dir.save_config(cfg)
+    return run_dir
+
+
+def _resume_from(directory: Path) -> str | None:
+    """What a resume continues from, when it is not the index's newest checkpoint; refuses
+    (ConfigError) when checkpoints were written and none verifies."""
+    from pabal.checkpoint import CheckpointError, NoCheckpoint, recover
+
+    try:
+        found = recover(directory)
+    except NoCheckpoint:
+        return f"{directory}: no checkpoint yet (stopped before its first): starting at updates 0"
+    except CheckpointError as exc:
+        raise ConfigError(
+            f"--resume: {exc}; --fresh starts the run over (this one is moved aside)"
+        ) from None
+    return f"{directory}: {found.describe()}" if found.problems or found.rebuilt else None
+
+
+def _launch_cluster(cfg: TrainConfig, node: str, run_dir: RunDir) -> int:
+    from pabal.runtime.launcher import Launcher
+
     launcher = Launcher(cfg, node, run_dir, RunDir.config_path(run_dir.root))
     try:
         code = launcher.run()
@@ -112,12 +151,9 @@ def _launch_cluster(cfg: TrainConfig, node: str, resume: bool) -> int:
     return code
 
 
-def _train(cfg: TrainConfig, resume: bool) -> int:
-    from pabal.rundir import RunDir
+def _train(cfg: TrainConfig, run_dir: RunDir) -> int:
     from pabal.single import SingleProcessTrainer
 
-    run_dir = RunDir(cfg.run.dir / cfg.run.name, resume=resume)
-    run_dir.save_config(cfg)
     trainer = SingleProcessTrainer(cfg, run_dir)
     try:
         summary = trainer.run()

@@ -7,7 +7,6 @@ so it works the same for single-process and cluster runs, on any machine that ha
 from __future__ import annotations
 
 import csv
-import json
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -19,6 +18,7 @@ from rich.table import Table
 from rich.text import Text
 
 from pabal import metrics
+from pabal.checkpoint import read_index
 from pabal.config import TrainConfig, load_config
 from pabal.messages import EvalMessage
 from pabal.monitor.state import SUPERSEDED, jsonable
@@ -136,11 +136,9 @@ def read_config(run_dir: Path) -> TrainConfig | None:
 
 
 def latest_checkpoint(run_dir: Path) -> int | None:
-    try:
-        entries = json.loads((run_dir / "checkpoints" / "latest.json").read_text())
-        return int(entries[0]["updates"])
-    except (OSError, ValueError, KeyError, IndexError, TypeError):
-        return None
+    """The newest checkpoint the index lists (None: no index, or a damaged one)."""
+    listed, _ = read_index(run_dir / "checkpoints")
+    return max((e.updates for e in listed), default=None)
 
 
 def eval_points(rows: Sequence[Row]) -> list[EvalPoint]:

@@ -14,8 +14,8 @@ import torch
 
 from pabal import builder, metrics
 from pabal.algo.dsac import DSACModel
-from pabal.checkpoint import CheckpointError, load_latest, save_checkpoint
-from pabal.config import TrainConfig
+from pabal.checkpoint import CheckpointError, NoCheckpoint, load_latest, save_checkpoint
+from pabal.config import ConfigError, TrainConfig
 from pabal.messages import EvalMessage, FlowMessage
 from pabal.roles.evaluator import Evaluation
 from pabal.runtime.clock import WALL_CLOCK, Clock
@@ -284,10 +284,15 @@ class OwnerDriver:
         self.role.publish()
 
     def _restore(self) -> dict[str, Any]:
+        """The newest checkpoint that verifies; none only when none was written. When some were
+        and none verifies, starting over would train a second run into the first's directory:
+        refused (a restart cannot mend it)."""
         try:
             state = load_latest(self.directory)
-        except CheckpointError:
+        except NoCheckpoint:
             return {}
+        except CheckpointError as exc:
+            raise ConfigError(f"cannot resume: {exc}") from None
         self.role.restore(state["owner"])
         print(f"owner: resumed from checkpoint at version {self.role.version}", flush=True)
         return state

@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from pabal.checkpoint import INDEX
+from pabal.checkpoint import DIGEST, INDEX
 
 NEWEST, PREVIOUS, NONE = 0, 1, None
 
@@ -54,10 +54,12 @@ def _corrupt_all(directory: Path) -> None:
         flip_byte(path)
 
 
-def _truncate_all_without_index(directory: Path) -> None:
+def _truncate_all_without_records(directory: Path) -> None:
+    """Every file cut short, and no digest to tell: only loading it does."""
     _remove_index(directory)
     for path in checkpoints(directory):
         path.write_bytes(path.read_bytes()[:100])
+        path.with_name(path.name + DIGEST).unlink()
 
 
 DAMAGE: dict[str, tuple[Callable[[Path], None], int | None]] = {
@@ -70,5 +72,5 @@ DAMAGE: dict[str, tuple[Callable[[Path], None], int | None]] = {
     "index points at a missing file": (_remove_newest, PREVIOUS),
     "index points at a corrupt file": (_corrupt_newest, PREVIOUS),
     "every file corrupt": (_corrupt_all, NONE),
-    "every file truncated, no index": (_truncate_all_without_index, NONE),
+    "every file truncated, no index nor digests": (_truncate_all_without_records, NONE),
 }

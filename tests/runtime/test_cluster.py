@@ -135,9 +135,11 @@ def test_resume_continues_from_checkpoint(tmp_path):
     assert first.returncode == 0, out
     root = tmp_path / "runs" / "c"
     done = load_latest(root / "checkpoints")["owner"]["version"]
+    (root / "checkpoints" / "latest.json").write_text('{"file": "x"')  # a crash mid-write
     again = launch(path, "--resume", "--set", "budget.updates=400")
     out, _ = again.communicate(timeout=240)
     assert again.returncode == 0, out
+    assert f"resuming from ckpt-{done:010d}.pt (updates {done:,}): latest.json is not valid" in out
     state = load_latest(root / "checkpoints")
     assert state["owner"]["version"] >= 400
     owner_log = (root / "logs" / "owner-0.log").read_text()
