@@ -14,6 +14,8 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from pabal.inputs import InputError, read_text
+
 
 class Strict(BaseModel):
     """Base for every config section: unknown keys are errors; objects are immutable."""
@@ -488,7 +490,7 @@ def _expand(spec: str, counts: dict[str, int]) -> list[tuple[str, int]]:
     return [(role, i) for i in range(first, last + 1)]
 
 
-class ConfigError(Exception):
+class ConfigError(InputError):
     """A configuration problem, printable as one line: source, key path, what was expected."""
 
 
@@ -516,11 +518,9 @@ def dump_config(config: TrainConfig) -> str:
 
 def _read_yaml(path: Path) -> dict[str, Any]:
     try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
+        text = read_text(path)
+    except InputError as exc:
+        raise ConfigError(str(exc)) from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

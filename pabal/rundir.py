@@ -21,6 +21,7 @@ from typing import Any
 
 from pabal.checkpoint import INDEX
 from pabal.config import ConfigError, TrainConfig, dump_config, load_config
+from pabal.inputs import read_bytes
 
 # Every event a run records and its line in train.log; the fields are the placeholders.
 EVENT_LINES: dict[str, str] = {
@@ -91,20 +92,27 @@ class RunDir:
                 "to start it over, or pick another run.name"
             )
         self.started = time.time()
-        self._metrics = open(root / "metrics.csv", "a", newline="")  # noqa: SIM115 (held for the run)
+        try:  # held open for the run
+            self._metrics = open(root / "metrics.csv", "a", newline="")  # noqa: SIM115
+            self._log = open(root / "train.log", "a")  # noqa: SIM115
+            self._events = open(root / "events.jsonl", "a")  # noqa: SIM115
+            self._tb = _tensorboard_writer(root / "tb")
+        except OSError as exc:
+            raise ConfigError(f"run.dir: cannot write {exc.filename} ({exc.strerror})") from None
         self._csv = csv.writer(self._metrics)
         if self._metrics.tell() == 0:
             self._csv.writerow(["time", "env_steps", "updates", "name", "value"])
-        self._log = open(root / "train.log", "a")  # noqa: SIM115 (held for the run)
-        self._events = open(root / "events.jsonl", "a")  # noqa: SIM115 (held for the run)
-        self._tb = _tensorboard_writer(root / "tb")
 
     @staticmethod
     def config_path(root: Path) -> Path:
         return root / "config.yaml"
 
     def save_config(self, config: TrainConfig) -> None:
-        self.config_path(self.root).write_text(dump_config(config))
+        path = self.config_path(self.root)
+        try:
+            path.write_text(dump_config(config))
+        except OSError as exc:
+            raise ConfigError(f"run.dir: cannot write {path} ({exc.strerror})") from None
 
     @classmethod
     def load_config(cls, root: Path, overrides: list[str]) -> TrainConfig:
@@ -140,7 +148,7 @@ class RunDir:
         if not path.exists():
             return []
         events = []
-        for raw in path.read_text(errors="replace").splitlines():
+        for raw in read_bytes(path).decode("utf-8", errors="replace").splitlines():
             try:
                 entry = json.loads(raw)
                 when, kind = float(entry.pop("time")), str(entry.pop("event"))

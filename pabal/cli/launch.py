@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from pabal.config import ConfigError, TrainConfig, load_config, placement
+from pabal.inputs import InputError
 from pabal.rundir import RunDir, set_aside
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         if cfg.mode == "cluster":
             return _launch_cluster(cfg, node, run_dir)
         return _train(cfg, run_dir)
-    except ConfigError as exc:
+    except InputError as exc:  # a config problem or an input file that cannot be read
         print(f"pabal-launch: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
 

@@ -21,7 +21,8 @@ from typing import TYPE_CHECKING
 
 from rich.console import Console
 
-from pabal.config import ConfigError, TrainConfig, load_config
+from pabal.config import TrainConfig, load_config
+from pabal.inputs import InputError
 
 if TYPE_CHECKING:  # the live side imports Zenoh; a summary or a usage error does not need it
     from pabal.monitor.live import ZenohSource
@@ -102,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.target is not None and args.target.is_dir():
             return _summary(args)
         return _live(args)
-    except (ConfigError, UsageError) as exc:
+    except (InputError, UsageError) as exc:
         print(f"pabal-monitor: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -15,6 +15,10 @@ import argparse
 import importlib
 import sys
 
+from pabal.inputs import InputError
+
+EXIT_BAD_INPUT = 2
+
 # Subcommand -> module with add_arguments(parser) and run(args) -> exit code; imported on use.
 COMMANDS = {
     "eval": "pabal.experiments.evaluate",
@@ -37,7 +41,11 @@ def main(argv: list[str] | None = None) -> int:
         if argv and argv[0] == name:
             importlib.import_module(module).add_arguments(cmd)
     args = parser.parse_args(argv)
-    return importlib.import_module(COMMANDS[args.command]).run(args)
+    try:
+        return importlib.import_module(COMMANDS[args.command]).run(args)
+    except InputError as exc:  # a file that cannot be read as what it should be
+        print(f"pabal {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
 
 def _help_line(name: str) -> str:

@@ -23,6 +23,7 @@ from pathlib import Path
 from scipy import stats as scipy_stats
 
 from pabal import metrics
+from pabal.inputs import InputError
 from pabal.monitor.summary import SummaryError, eval_series, read_config, read_rows, summarize
 
 METRICS = {  # metrics.csv name -> axis label; a metric no run wrote gets no panel
@@ -32,7 +33,7 @@ METRICS = {  # metrics.csv name -> axis label; a metric no run wrote gets no pan
 BOUNDS = {metrics.SUCCESS_RATE: (0.0, 1.0)}  # metrics whose band cannot leave a range
 
 
-class CurvesError(Exception):
+class CurvesError(InputError):
     """No usable run directory; one line."""
 
 

@@ -43,6 +43,7 @@ from pabal.experiments.animation import write_animations
 from pabal.experiments.methods import SHIELD_LOOKAHEAD
 from pabal.experiments.policy_file import PolicyFile, PolicyFileError, read_policy
 from pabal.experiments.trials import Driver, PolicyDriver
+from pabal.inputs import InputError
 from pabal.shield import ACTION_HIGH, ACTION_LOW, BicycleParams, SafetyShield, Status
 
 DENSITIES = ("sparse", "dense")
@@ -58,7 +59,7 @@ _DEMO_KWARGS = ("density", "lane_rates", "render_mode")
 _INTERVENED = (Status.CORRECTED.value, Status.INFEASIBLE.value)
 
 
-class DemoError(Exception):
+class DemoError(InputError):
     """The policy cannot drive this env; one printable line."""
 
 

@@ -34,6 +34,7 @@ from pabal.experiments.methods import BY_NAME, METHODS, Method
 from pabal.experiments.stats import MethodSummary, summarize_method
 from pabal.experiments.table import markdown_table
 from pabal.experiments.trials import TrialResult
+from pabal.inputs import InputError, read_bytes, read_text
 from pabal.monitor.view import duration
 
 TRIALS_FILE, SETTINGS_FILE = "trials.jsonl", "settings.json"
@@ -43,7 +44,7 @@ RESULTS_FILE, TABLE_FILE = "results.json", "table.md"
 DRIVER_KWARGS = ("steer_rate", "steer_command")
 
 
-class EvalError(Exception):
+class EvalError(InputError):
     """Bad settings or an output directory that belongs to another evaluation; one line."""
 
 
@@ -70,7 +71,7 @@ def make_settings(
     if unknown:
         raise EvalError(f"unknown method {unknown[0]!r}; choose from {', '.join(BY_NAME)}")
     variants = sorted({BY_NAME[m].policy for m in methods} - {None})
-    missing = [str(policies[v]) for v in variants if not policies[v].is_file()]
+    missing = [str(policies[v]) for v in variants if not policies[v].exists()]
     if missing:
         raise EvalError(f"{missing[0]}: policy file not found")
     return EvalSettings(
@@ -109,7 +110,7 @@ def method_definition(method: Method) -> dict[str, Any]:
 
 
 def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    return hashlib.sha256(read_bytes(path)).hexdigest()
 
 
 # --- the worker side ---------------------------------------------------------------------------
@@ -162,10 +163,13 @@ class TrialLog:
 
     def __init__(self, out: Path, settings: EvalSettings) -> None:
         self.out = out
-        out.mkdir(parents=True, exist_ok=True)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise EvalError(f"{out}: cannot hold the trials ({exc.strerror})") from None
         saved = out / SETTINGS_FILE
         if saved.exists():
-            previous = _read_json(saved)
+            previous = read_settings(saved)
             # Settings saved before env_kwargs were recorded ran the default env.
             previous.setdefault("env_kwargs", {})
             for key, value in settings.comparable().items():
@@ -184,7 +188,7 @@ class TrialLog:
         was writing: it is cut off (and will run again); any other bad line is an error."""
         if not path.exists():
             return []
-        text = path.read_text()
+        text = read_text(path)
         if text and not text.endswith("\n"):
             text = text[: text.rfind("\n") + 1]
             path.write_text(text)
@@ -237,13 +241,14 @@ def _same_definitions(out: Path, previous: dict[str, Any], settings: EvalSetting
     )
 
 
-def _read_json(path: Path) -> dict[str, Any]:
+def read_settings(path: Path) -> dict[str, Any]:
+    """An evaluation's settings.json as a mapping (what is in it is checked where it is used)."""
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(read_text(path))
     except ValueError:
         data = None
     if not isinstance(data, dict):
-        raise EvalError(f"{path}: not an evaluation's settings; use another --out")
+        raise EvalError(f"{path}: not an evaluation's settings")
     return data
 
 

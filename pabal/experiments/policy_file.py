@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import io
 import json
 import sys
 from dataclasses import dataclass
@@ -22,16 +23,17 @@ import torch
 from pabal.algo.networks import ACTIVATIONS, TanhGaussianPolicy
 from pabal.builder import build_policy, make_env
 from pabal.checkpoint import CheckpointError, load_best, load_latest
-from pabal.config import ConfigError, load_config
+from pabal.config import load_config
 from pabal.env.observation import OBS_DIM
 from pabal.experiments.numpy_policy import NumpyPolicy
+from pabal.inputs import InputError, read_bytes, read_text
 from pabal.monitor.summary import summarize
 from pabal.roles.policy_copy import load_policy
 
 FORMAT = 1
 
 
-class PolicyFileError(Exception):
+class PolicyFileError(InputError):
     """A policy file that is missing, unreadable or does not describe a policy; one line."""
 
 
@@ -63,15 +65,15 @@ def export_policy(run_dir: Path, out: Path, best: bool = False) -> Path:
     validation scenes) to `out` (and `out`.json, readable)."""
     try:
         cfg = load_config(run_dir / "config.yaml")
+        summary = summarize(run_dir)
         state = load_latest(run_dir / "checkpoints")
         chosen = load_best(run_dir / "checkpoints") if best else None
-    except (ConfigError, CheckpointError) as exc:
-        raise PolicyFileError(f"{run_dir}: {exc}") from None
+    except (InputError, CheckpointError) as exc:  # each names its file
+        raise PolicyFileError(str(exc)) from None
     if chosen is None:
         weights, version = state["owner"]["weights"]["policy"].float(), state["owner"]["version"]
     else:
         weights, version = chosen["policy"].float(), chosen["version"]
-    summary = summarize(run_dir)
     env = make_env(cfg.env)  # only for its spaces: the merge env starts SUMO on reset
     try:
         policy = build_policy(cfg, env)
@@ -101,7 +103,7 @@ def export_policy(run_dir: Path, out: Path, best: bool = False) -> Path:
         "sessions": summary.sessions,
         "final_eval_score": None if final is None else final.score,
         "final_outcomes": summary.final_outcomes,
-        "config_yaml": (run_dir / "config.yaml").read_text(),
+        "config_yaml": read_text(run_dir / "config.yaml"),
     }
     if not load_policy(policy, weights.numpy()):
         raise PolicyFileError(f"{run_dir}: the checkpoint's policy does not fit its config")
@@ -141,7 +143,11 @@ def read_policy(path: str | Path) -> PolicyFile:
     """Load a policy file written by `export_policy`."""
     path = Path(path)
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
+        data = read_bytes(path)
+    except InputError as exc:
+        raise PolicyFileError(str(exc)) from None
+    try:
+        blob = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
         if not isinstance(blob, dict) or blob.get("format") != FORMAT:
             raise PolicyFileError(f"{path}: not a PABAL policy file (format {FORMAT})")
         policy = TanhGaussianPolicy(
@@ -153,14 +159,13 @@ def read_policy(path: str | Path) -> PolicyFile:
             activation=str(blob["activation"]),
         )
         trained = json.loads(blob["trained"])
-    except FileNotFoundError:
-        raise PolicyFileError(f"{path}: file not found") from None
+        weights = blob["policy"].numpy()
     except PolicyFileError:
         raise
     except Exception as exc:  # torch's unpickler raises many kinds on a foreign file
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise PolicyFileError(f"{path}: cannot read a policy file ({first})") from None
-    if not load_policy(policy, blob["policy"].numpy()):
+    if not load_policy(policy, weights):
         raise PolicyFileError(f"{path}: the weights do not fit the network it describes")
     policy.eval()
     return PolicyFile(path, policy, trained, NumpyPolicy.from_torch(policy))

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,10 +29,12 @@ from pabal.experiments.evaluate import (
     TrialLog,
     method_definition,
     method_driver,
+    read_settings,
 )
 from pabal.experiments.methods import BY_NAME
 from pabal.experiments.policy_file import read_policy
 from pabal.experiments.trials import TrialResult
+from pabal.inputs import InputError, read_bytes
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -60,7 +62,7 @@ def find_trial(eval_dir: Path, method: str, index: int) -> TrialResult:
     if method not in BY_NAME:
         raise EvalError(f"unknown method {method!r}; choose from {', '.join(BY_NAME)}")
     path = eval_dir / TRIALS_FILE
-    if not path.is_file():
+    if not path.exists():
         raise EvalError(f"{path}: not found (is {eval_dir} a `pabal eval` output directory?)")
     trials = sorted((t for t in TrialLog.read_trials(path) if t.method == method), key=_seed)
     if not 0 <= index < len(trials):
@@ -87,20 +89,29 @@ class Recorded:
 def load(eval_dir: Path, method: str, index: int) -> Recorded:
     """The trial, refused if its method now drives differently or a policy file changed."""
     trial = find_trial(eval_dir, method, index)
-    settings = json.loads((eval_dir / SETTINGS_FILE).read_text())
-    recorded = (settings.get("definitions") or {}).get(method)
+    path = eval_dir / SETTINGS_FILE
+    settings = read_settings(path)
+    recorded = _field(settings, "definitions", dict, path).get(method)
     if recorded != method_definition(BY_NAME[method]):
         raise EvalError(
             f"{eval_dir}: {method} was evaluated as {recorded}, it now drives as "
             f"{method_definition(BY_NAME[method])}; it cannot be replayed"
         )
+    digests = _field(settings, "policy_sha256", dict, path)
     policies = {}
-    for variant, path in settings["policies"].items():
-        digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
-        if digest != settings["policy_sha256"][variant]:
-            raise EvalError(f"{path}: changed since the evaluation; it cannot be replayed")
-        policies[variant] = read_policy(Path(path))
-    return Recorded(trial, settings["density"], policies)
+    for variant, policy in _field(settings, "policies", dict, path).items():
+        digest = hashlib.sha256(read_bytes(Path(policy))).hexdigest()
+        if digest != digests.get(variant):
+            raise EvalError(f"{policy}: changed since the evaluation; it cannot be replayed")
+        policies[variant] = read_policy(Path(policy))
+    return Recorded(trial, _field(settings, "density", str, path), policies)
+
+
+def _field(settings: dict[str, Any], key: str, kind: type, path: Path) -> Any:
+    value = settings.get(key)
+    if not isinstance(value, kind):
+        raise EvalError(f"{path}: not an evaluation's settings (no {key})")
+    return value
 
 
 def replay(eval_dir: Path, method: str, index: int, out_dir: Path) -> Replay:
@@ -132,17 +143,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.screenshot and not args.gui:
-        print("pabal replay: error: --screenshot needs --gui")
+        print("pabal replay: error: --screenshot needs --gui", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
         if args.gui:
             return _run_gui(args)
         result = replay(args.eval_dir, args.method, args.trial, args.out)
-    except (EvalError, OSError, KeyError, json.JSONDecodeError) as exc:
-        print(f"pabal replay: error: {exc}")
+    except InputError as exc:
+        print(f"pabal replay: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except SumoError as exc:
-        print(f"pabal replay: error: {exc}")
+        print(f"pabal replay: error: {exc}", file=sys.stderr)
         return EXIT_FAILED
     r = result.recorded
     seconds = result.steps * 0.1

@@ -7,6 +7,7 @@ so it works the same for single-process and cluster runs, on any machine that ha
 from __future__ import annotations
 
 import csv
+import io
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -20,6 +21,7 @@ from rich.text import Text
 from pabal import metrics
 from pabal.checkpoint import read_index
 from pabal.config import TrainConfig, load_config
+from pabal.inputs import InputError, read_text
 from pabal.messages import EvalMessage
 from pabal.monitor.state import SUPERSEDED, jsonable
 from pabal.monitor.view import duration, si
@@ -31,7 +33,7 @@ RECENT_EPISODES = 20
 LOSS_KEYS = (metrics.CRITIC_LOSS, metrics.POLICY_LOSS)
 
 
-class SummaryError(Exception):
+class SummaryError(InputError):
     """The run directory cannot be read; one printable line."""
 
 
@@ -92,7 +94,10 @@ class RunSummary:
 
 # ------------------------------------------------------------------------ reading
 def is_run_dir(path: Path) -> bool:
-    return path.is_dir() and any((path / name).exists() for name in RUN_FILES)
+    try:
+        return path.is_dir() and any((path / name).exists() for name in RUN_FILES)
+    except OSError as exc:  # a directory that may not be searched
+        raise SummaryError(f"{path}: cannot read ({exc.strerror})") from None
 
 
 def read_rows(run_dir: Path) -> list[Row]:
@@ -100,25 +105,28 @@ def read_rows(run_dir: Path) -> list[Row]:
     path = run_dir / "metrics.csv"
     if not path.exists():
         return []
-    rows: list[Row] = []
-    offset = last = 0.0
     try:
-        with open(path, newline="") as f:
-            reader = csv.reader(f)
-            head = next(reader, None)
-            if head is not None and head != COLUMNS:
-                raise SummaryError(f"{path}: expected columns {','.join(COLUMNS)}")
-            for raw in reader:
-                row = _parse_row(raw)
-                if row is None:
-                    continue
-                if row.time + offset < last:  # a resumed run restarts its clock
-                    offset = last
-                last = row.time + offset
-                rows.append(Row(last, row.env_steps, row.updates, row.name, row.value))
-    except OSError as exc:
-        raise SummaryError(f"{path}: cannot read ({exc.strerror})") from None
-    return rows
+        reader = csv.reader(io.StringIO(read_text(path), newline=""))
+        head = next(reader, None)
+        if head is not None and head != COLUMNS:
+            raise SummaryError(f"{path}: expected columns {','.join(COLUMNS)}")
+        return _monotonic([row for row in map(_parse_row, reader) if row is not None])
+    except InputError as exc:
+        raise SummaryError(str(exc)) from None
+    except csv.Error as exc:  # e.g. a NUL byte
+        raise SummaryError(f"{path}: not CSV ({exc})") from None
+
+
+def _monotonic(rows: list[Row]) -> list[Row]:
+    """The rows with wall time made monotonic: a resumed run restarts its clock."""
+    out: list[Row] = []
+    offset = last = 0.0
+    for row in rows:
+        if row.time + offset < last:
+            offset = last
+        last = row.time + offset
+        out.append(Row(last, row.env_steps, row.updates, row.name, row.value))
+    return out
 
 
 def _parse_row(raw: list[str]) -> Row | None:
@@ -449,7 +457,10 @@ def write_plots(run_dir: Path, rows: Sequence[Row] | None = None) -> list[Path]:
     cfg = read_config(run_dir)
     target = None if cfg is None else cfg.eval.target_success
     out = run_dir / "plots"
-    out.mkdir(exist_ok=True)
+    try:
+        out.mkdir(exist_ok=True)
+    except OSError as exc:
+        raise SummaryError(f"{out}: cannot write the plots there ({exc.strerror})") from None
     written = []
     for name, draw in PLOTS:
         fig = _plot_outcomes(plt, rows, target) if name == OUTCOMES_PLOT else draw(plt, rows)

@@ -72,7 +72,7 @@ def test_a_changed_policy_is_refused(evaluated, tmp_path, capsys):
     other = str(tiny_policy_file(tmp_path / "other.pt", seed=5))
     copy = edited_copy(evaluated, tmp_path, lambda s: s["policies"].update(safe=other))
     assert main(["replay", copy, "--method", "sdsac-0.5", "--trial", "0"]) == 2
-    assert "changed since the evaluation" in capsys.readouterr().out
+    assert "changed since the evaluation" in capsys.readouterr().err
 
 
 def test_a_method_evaluated_with_another_definition_is_refused(evaluated, tmp_path, capsys):
@@ -80,7 +80,7 @@ def test_a_method_evaluated_with_another_definition_is_refused(evaluated, tmp_pa
         evaluated, tmp_path, lambda s: s["definitions"]["sdsac-0.5"].update(lookahead=[])
     )
     assert main(["replay", copy, "--method", "sdsac-0.5", "--trial", "0"]) == 2
-    assert "cannot be replayed" in capsys.readouterr().out
+    assert "cannot be replayed" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
@@ -90,5 +90,5 @@ def test_a_method_evaluated_with_another_definition_is_refused(evaluated, tmp_pa
 def test_bad_input_is_one_line_and_exit_2(evaluated, method, trial, message, capsys):
     argv = ["replay", str(evaluated / "eval"), "--method", method, "--trial", str(trial)]
     assert main(argv) == 2
-    out = capsys.readouterr().out.strip()
-    assert "\n" not in out and message in out
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and message in err
