@@ -7,6 +7,7 @@ from. `load_config` is the single entry point; `ConfigError` carries one printab
 
 from __future__ import annotations
 
+import copy
 import re
 from pathlib import Path
 from typing import Any, Literal
@@ -495,12 +496,19 @@ class ConfigError(InputError):
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> TrainConfig:
-    """Read a YAML file (or the defaults when path is None), apply `--set` overrides, validate."""
+    """Read a YAML file (or the defaults when path is None), apply `--set` overrides, validate.
+
+    An error names where the offending value came from: the `--set` that set the key (or, for
+    an error of no one key, `--set` when the file alone is valid), otherwise the file."""
     source = str(path) if path is not None else "<defaults>"
-    data = _read_yaml(Path(path)) if path is not None else {}
+    read = _read_yaml(Path(path)) if path is not None else {}
+    data = copy.deepcopy(read)
     for item in overrides:
         _apply_override(data, item, source)
-    return validate_config(data, source)
+    try:
+        return TrainConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"{_blamed(exc, read, overrides, source)}: {_first_error(exc)}") from None
 
 
 def validate_config(data: dict[str, Any], source: str = "<config>") -> TrainConfig:
@@ -509,6 +517,22 @@ def validate_config(data: dict[str, Any], source: str = "<config>") -> TrainConf
         return TrainConfig.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(f"{source}: {_first_error(exc)}") from None
+
+
+def _blamed(exc: ValidationError, read: dict[str, Any], overrides: list[str], source: str) -> str:
+    """Where the first error's value came from: `--set KEY=VALUE` or the file."""
+    loc = tuple(str(p) for p in exc.errors()[0]["loc"])
+    for item in reversed(overrides):  # the last --set of a key is the one that counts
+        key = tuple(item.partition("=")[0].split("."))
+        if loc and (key[: len(loc)] == loc or loc[: len(key)] == key):
+            return f"--set {item}"
+    if overrides and not loc:
+        try:
+            TrainConfig.model_validate(read)
+        except ValidationError:
+            return source
+        return "--set"
+    return source
 
 
 def dump_config(config: TrainConfig) -> str:

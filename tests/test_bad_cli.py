@@ -126,6 +126,13 @@ def test_bad_override_value(tmp_path, capsys):
     assert code == 2 and "not valid YAML" in err[0]
 
 
+def test_a_bad_set_is_blamed_on_set_not_on_the_file(tmp_path, capsys):
+    code, err = run_cli(tmp_path, capsys, "{}\n", "--set", "algo.gama=0.98", "--dry-run")
+    assert code == 2 and err == [
+        "pabal-launch: error: --set algo.gama=0.98: algo.gama: unknown key"
+    ]
+
+
 def test_unknown_env_id(tmp_path, capsys):
     text = f"run: {{dir: {tmp_path}, progress: false}}\nenv: {{id: NoSuchEnv-v9}}\n"
     code, err = run_cli(tmp_path, capsys, text)

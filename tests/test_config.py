@@ -86,6 +86,29 @@ def test_missing_file():
         load_config("/nonexistent/pabal.yaml")
 
 
+OVERRIDDEN = [
+    ("{}\n", ["algo.gama=0.98"], "--set algo.gama=0.98: algo.gama: unknown key"),
+    ("{}\n", ["algo.gamma=2"], "--set algo.gamma=2: algo.gamma"),
+    ("{}\n", ["algo={gamma: 2}"], "--set algo={gamma: 2}: algo.gamma"),
+    ("{}\n", ["eval.best_of=9"], "--set eval.best_of=9: eval: best_of (9) exceeds"),
+    ("{}\n", ["algo.gamma=0.9", "algo.gamma=2"], "--set algo.gamma=2: algo.gamma"),
+    ("{}\n", ["mode=cluster", "cluster.nodes=[{name: a, roles: [owner]}]"], "--set: "),
+    ("algo: {gamma: 2}\n", ["algo.tau=0.1"], "{path}: algo.gamma"),
+    ("mode: serial\n", ["algo.tau=0.1"], "{path}: mode"),
+]
+
+
+@pytest.mark.parametrize(("text", "overrides", "expected"), OVERRIDDEN)
+def test_an_error_names_where_the_value_came_from(tmp_path, text, overrides, expected):
+    """A key set with --set is blamed on --set, not on the file."""
+    path = tmp_path / "c.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_config(path, overrides)
+    assert str(err.value).startswith(expected.replace("{path}", str(path))), str(err.value)
+    assert (str(path) in str(err.value)) == expected.startswith("{path}")
+
+
 @pytest.mark.parametrize("item", ["noequals", "=3", "run.name.x=1"])
 def test_bad_override(item):
     with pytest.raises(ConfigError):
