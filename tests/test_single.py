@@ -113,13 +113,14 @@ def test_ctrl_c_writes_final_checkpoint(tiny, monkeypatch):
 def test_a_signal_stops_with_a_final_checkpoint(tmp_path, tiny, signum):
     """`kill` (or a scheduler's preemption) stops single-process mode as Ctrl-C does, also when
     the process was started with SIGINT ignored (as `nohup cmd &` from a script does)."""
-    cfg = tiny(budget={"env_steps": 10**7})
+    cfg = tiny(budget={"env_steps": 10**7}, eval={"interval_updates": 10**6})
     path = tmp_path / "cfg.yaml"
     path.write_text(dump_config(cfg))
     metrics = cfg.run.dir / cfg.run.name / "metrics.csv"
     proc = subprocess.Popen(
         [sys.executable, "-m", "pabal.cli.launch", str(path)],
-        stdout=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
     )
     try:
@@ -129,24 +130,37 @@ def test_a_signal_stops_with_a_final_checkpoint(tmp_path, tiny, signum):
         ):
             time.sleep(0.2)
         proc.send_signal(signum)
-        assert proc.wait(timeout=60) == 130
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 130
     finally:
         proc.kill()
+    last = out.strip().splitlines()[-1]  # stdout is a pipe, not a terminal
+    assert last.startswith("interrupted: ") and "; no evaluation ran; run directory" in last, last
     log = (cfg.run.dir / cfg.run.name / "train.log").read_text()
     assert "interrupted: writing a final checkpoint" in log
     state = load_latest(cfg.run.dir / cfg.run.name / "checkpoints")
     assert state["owner"]["version"] > 0
 
 
-def test_cli_trains_and_resumes(tmp_path, tiny):
+def test_cli_trains_and_resumes(tmp_path, tiny, capsys):
     cfg = tiny(budget={"env_steps": 120})
     path = tmp_path / "cfg.yaml"
     path.write_text(dump_config(cfg))
     assert main([str(path)]) == 0
     assert main([str(path)]) == 2  # the run exists: refuses to overwrite
-    assert main([str(path), "--resume", "--set", "budget.env_steps=200"]) == 0
+    capsys.readouterr()
+    assert main([str(path), "--resume", "--set", "budget.env_steps=300"]) == 0
     state = load_latest(cfg.run.dir / cfg.run.name / "checkpoints")
-    assert state["actor"]["env_steps"] == 200
+    assert state["actor"]["env_steps"] == 300
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    scores = [(r[1], float(r[3])) for r in metric_rows(cfg) if r[2] == "eval/score"]
+    final, best = scores[-1], max(scores, key=lambda s: s[1])
+    assert len(scores) >= 2 and last.startswith("done: 300 env steps, "), last
+    assert f"; final eval score {final[1]:.2f}, mean " in last, last
+    assert (
+        f" at updates {int(final[0]):,} ({len(scores)} in all; best {best[1]:.2f} at "
+        f"{int(best[0]):,}); run directory" in last
+    ), last
 
 
 def test_restarted_owner_outranks_its_former_self():

@@ -140,6 +140,17 @@ def _resume_from(directory: Path) -> str | None:
     return f"{directory}: {found.describe()}" if found.problems or found.rebuilt else None
 
 
+def _evaluations(root: Path) -> str:
+    """The run's final and best evaluation, over all its sessions, or that none ran: read from
+    its directory, where single mode and a cluster's leader record them alike."""
+    from pabal.monitor.summary import eval_line, summarize
+
+    try:
+        return eval_line(summarize(root))
+    except InputError as exc:
+        return f"evaluations unknown ({exc})"
+
+
 def _launch_cluster(cfg: TrainConfig, node: str, run_dir: RunDir) -> int:
     from pabal.runtime.launcher import Launcher
 
@@ -148,7 +159,10 @@ def _launch_cluster(cfg: TrainConfig, node: str, run_dir: RunDir) -> int:
         code = launcher.run()
     finally:
         run_dir.close()
-    print(f"{'interrupted' if launcher.interrupted else 'stopped'}; run directory {run_dir.root}")
+    stopped = "interrupted" if launcher.interrupted else "stopped"
+    leader = cfg.cluster.leader
+    evals = _evaluations(run_dir.root) if node == leader else f"evaluations are on node {leader}"
+    print(f"{stopped}; {evals}; run directory {run_dir.root}")
     return code
 
 
@@ -160,11 +174,10 @@ def _train(cfg: TrainConfig, run_dir: RunDir) -> int:
         summary = trainer.run()
     finally:
         trainer.close()
-    last = summary.evaluations[-1].score if summary.evaluations else float("nan")
     print(
         f"{'interrupted' if summary.interrupted else 'done'}: {summary.env_steps:,} env steps, "
-        f"{summary.updates:,} updates, {summary.episodes} episodes, last eval {last:.2f}; "
-        f"run directory {summary.run_dir}"
+        f"{summary.updates:,} updates, {summary.episodes} episodes; "
+        f"{_evaluations(run_dir.root)}; run directory {run_dir.root}"
     )
     if summary.checkpoint_error:
         print(f"pabal-launch: error: final {summary.checkpoint_error}", file=sys.stderr)

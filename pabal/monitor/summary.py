@@ -356,15 +356,17 @@ def _done(s: RunSummary) -> str:
     )
 
 
-def _eval(s: RunSummary) -> str:
+def eval_line(s: RunSummary) -> str:
+    """The final evaluation and the best, or that none ran: the summary's and a stopping run's
+    last line say it alike."""
     p, best = s.final_eval, s.best_eval
     if p is None or best is None:
-        return "none"
+        return "no evaluation ran"
     mean = f", mean {p.return_mean:.2f}" if p.return_mean is not None else ""
     rates = "".join(f", {name} {100 * v:.0f}%" for name, v in s.final_outcomes.items())
     return (
-        f"score {p.score:.2f}{mean}{rates} at updates {p.updates:,} "
-        f"({s.evaluations} evaluations; best {best.score:.2f} at {best.updates:,})"
+        f"final eval score {p.score:.2f}{mean}{rates} at updates {p.updates:,} "
+        f"({s.evaluations} in all; best {best.score:.2f} at {best.updates:,})"
     )
 
 
@@ -418,7 +420,7 @@ def render_summary(s: RunSummary) -> Table:
             f"{duration(s.wall_time_s)} in {s.sessions} session(s), "
             f"{si(s.env_steps_per_s)} env steps/s, {si(s.updates_per_s)} updates/s",
         ),
-        ("final eval", _eval(s)),
+        ("evaluations", eval_line(s)),
         *([("time to quality", _quality(s))] if s.final_outcomes else []),  # success rates
         *([("verdict", s.verdict)] if s.verdict else []),
         (

@@ -67,6 +67,8 @@ def test_cluster_trains_to_budget_and_checkpoints(tmp_path):
     proc = launch(path)
     out, _ = proc.communicate(timeout=240)
     assert proc.returncode == 0, out
+    last = out.strip().splitlines()[-1]  # stdout is a pipe, not a terminal
+    assert last.startswith("stopped; final eval score ") and "; best " in last, last
     root = tmp_path / "runs" / "c"
     state = load_latest(root / "checkpoints")
     assert state["owner"]["version"] >= 300
