@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -171,6 +172,7 @@ class SafetyShield:
         self._times = np.zeros(history)
         self._road_cache: tuple[tuple[bytes, bytes, int], RoadEdges] | None = None
         self.reset_metrics()
+        _compile()
 
     def correct(self, world: World, action: np.ndarray) -> ShieldResult:
         """The safe action for `world` given the policy's action a* (Algorithm 1, online part).
@@ -376,6 +378,22 @@ class SafetyShield:
             iterations=iterations,
             solve_ms=solve_ms,
         )
+
+
+@functools.cache
+def _compile() -> None:
+    """Run the compiled loops once, on a curved road: numba compiles them (or loads them from
+    its cache) at the first shield's construction, not inside the first correction a caller
+    times, which took 0.2-0.4 s so (seconds with no cache) and made its `solve_ms_p99` that.
+    Every scene hands the loops the same types."""
+    xs = np.linspace(-60.0, 60.0, 13)
+    left, right = (np.stack([xs, y + 1e-3 * xs**2], axis=1) for y in (7.5, 0.0))
+    others = np.array([[6.0, 3.75, 0.0, 5.0, 5.0, 1.9]])  # a car just ahead
+    world = World(np.array([0.0, 3.75, 0.0, 20.0]), 5.0, 1.9, others, left, right)
+    road = RoadEdges.build(left, right)
+    model = BarrierModel.build(world, road, 0.5, CircleCover(), float(ACTION_HIGH[0]))
+    model.linearise(np.zeros(2))
+    model.max_violation_batch(np.zeros((1, 2)))
 
 
 def _reachable(

@@ -114,7 +114,7 @@ class RoadEdges:
             projector=self.projector[keep],
             t_low=self.t_low[keep],
             t_high=self.t_high[keep],
-            normals=self.normals[:, keep],
+            normals=np.ascontiguousarray(self.normals[:, keep]),  # one layout: one compilation
             edge=self.edge[keep],
             lines=lines,
         )

@@ -362,3 +362,46 @@ def test_a_bad_reachable_box_is_a_value_error(reachable, message):
     world = dataclasses.replace(random_scene(1, 2, False), reachable=reachable)
     with pytest.raises(ValueError, match=f"world.reachable.*{message}|{message}"):
         SafetyShield().correct(world, np.zeros(2))
+
+
+COMPILES_NOTHING = """
+import json, sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from shield_reference import random_scene
+from pabal.shield import SafetyShield, constraints, geometry
+
+modules = (constraints, geometry)
+kernels = {n: f for m in modules for n, f in vars(m).items() if hasattr(f, "signatures")}
+counts = lambda: {n: len(f.signatures) for n, f in kernels.items()}
+before = counts()
+shields = [SafetyShield(0.5, footprint=True), SafetyShield(0.1, lookahead=(0.3,))]
+built = counts()
+statuses = [
+    s.correct(random_scene(seed, seed % 9, seed % 2 == 1), np.array([3.0, 0.6])).status.value
+    for seed in range(40) for s in shields
+]
+print(json.dumps({"before": before, "built": built, "after": counts(), "statuses": statuses}))
+"""
+
+
+def test_numba_compiles_when_a_shield_is_built_not_in_a_correction():
+    """A correction's `solve_ms` (and so `solve_ms_p99`) holds no compilation: in a new
+    process, building the first shield compiles (or loads from numba's cache) every loop,
+    and corrections on straight and curved roads, feasible or not, with and without
+    look-ahead, compile nothing more."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = str(Path(__file__).parent)
+    out = subprocess.run(
+        [sys.executable, "-c", COMPILES_NOTHING, here], capture_output=True, text=True, check=True
+    )
+    found = json.loads(out.stdout)
+    assert not any(found["before"].values()), found  # nothing compiled at import
+    called_from_python = ("_linearise", "_max_violation", "signed_distance", "_near")
+    assert all(found["built"][name] == 1 for name in called_from_python), found
+    assert found["after"] == found["built"]
+    assert {"corrected", "infeasible"} <= set(found["statuses"])
