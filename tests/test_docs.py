@@ -1,17 +1,37 @@
-"""The README documents every config field and the two set-up commands really exist."""
+"""The README stays true: every config field documented, every command it shows runs its
+program's real parser on real inputs, every path it names exists, and its code runs."""
 
 from __future__ import annotations
 
+import argparse
+import fnmatch
+import importlib
+import importlib.util
 import re
+import runpy
+import shlex
+import sys
+import tomllib
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from pydantic import BaseModel
 
-from pabal.config import TrainConfig
+from pabal.config import TrainConfig, load_config
 
 REPO = Path(__file__).resolve().parents[1]
 README = (REPO / "README.md").read_text()
+PYPROJECT = tomllib.loads((REPO / "pyproject.toml").read_text())
+SCRIPTS = PYPROJECT["project"]["scripts"]  # program -> "module:function"
+IGNORED = [line.strip().strip("/") for line in (REPO / ".gitignore").read_text().splitlines()]
+# What the repository holds at its top: a path the README names starts with one of these.
+TOP = {
+    p.name
+    for p in REPO.iterdir()
+    if not p.name.startswith(".") and not any(fnmatch.fnmatch(p.name, i) for i in IGNORED)
+}
+SHELL_OPERATORS = {"&&", "||", ";", "|", "&"}
 
 
 def fields(model: type[BaseModel], prefix: str = "") -> list[str]:
@@ -34,3 +54,264 @@ def test_quick_start_commands_are_make_targets():
     for target in re.findall(r"^make (\w+)", README, re.M):
         assert re.search(rf"^{target}:", makefile, re.M), target
     assert "make test" in (REPO / ".ci" / "run").read_text()
+
+
+# ------------------------------------------------------------------ the README's code
+def blocks(language: str = "") -> list[str]:
+    return [
+        b
+        for lang, b in re.findall(r"^```(\w*)\n(.*?)^```", README, re.M | re.S)
+        if lang == language
+    ]
+
+
+def spans() -> list[str]:
+    """Inline code of the prose, a span that breaks across lines joined again."""
+    prose = re.sub(r"^```.*?^```", "", README, flags=re.M | re.S)
+    return [" ".join(s.split()) for s in re.findall(r"`([^`]+)`", prose)]
+
+
+def command_lines() -> list[str]:
+    lines = [line.split(" #")[0].strip() for block in blocks() for line in block.splitlines()]
+    return [line for line in lines + spans() if line]
+
+
+def commands() -> list[list[str]]:
+    """Every command: a line or span cut at shell operators, without `VAR=value` and sudo,
+    that names a program; a bare program name (with its subcommand) names it, runs nothing."""
+    found = []
+    for line in command_lines():
+        try:
+            tokens = shlex.split(line)
+        except ValueError:  # prose in backticks, e.g. an unbalanced quote
+            continue
+        segment: list[str] = []
+        for token in [*tokens, "&&"]:
+            if token not in SHELL_OPERATORS:
+                segment.append(token)
+                continue
+            while segment and (re.fullmatch(r"[A-Z_]+=\S*", segment[0]) or segment[0] == "sudo"):
+                segment.pop(0)
+            program = segment[0] if segment and not segment[0].endswith("/") else ""
+            if Path(program).name in PROGRAMS and not _bare(segment):
+                found.append(segment)
+            segment = []
+    return found
+
+
+def _bare(command: list[str]) -> bool:
+    name = Path(command[0]).name
+    return (len(command) == 1 and name in SCRIPTS) or (name == "pabal" and len(command) == 2)
+
+
+def _placeholder(value: str | Path) -> bool:
+    """NAME, CONFIG or <name> stand for something the reader picks."""
+    return any(re.fullmatch(r"[A-Z_]+(\.\w+)?|.*<[^>]+>.*", part) for part in Path(value).parts)
+
+
+class Parsed(Exception):
+    """What a program's parser made of its command line: it would run from here."""
+
+
+def parse(monkeypatch: pytest.MonkeyPatch, run: Callable[[], object], argv: list[str]):
+    """The namespace `run`'s argparse parser makes of `argv`; the program stops there."""
+    real = argparse.ArgumentParser.parse_args
+
+    def stop(self, args=None, namespace=None):
+        raise Parsed(real(self, args, namespace))
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", stop)
+    monkeypatch.setattr(sys, "argv", argv)
+    try:
+        run()
+    except Parsed as done:
+        return done.args[0]
+    except SystemExit as exc:
+        pytest.fail(f"{' '.join(argv)}: its parser refuses it (exit {exc.code})")
+    pytest.fail(f"{' '.join(argv)}: ran without parsing a command line")
+
+
+def _entry(program: str) -> Callable[[list[str]], object]:
+    module, function = SCRIPTS[program].split(":")
+    return getattr(importlib.import_module(module), function)
+
+
+def check_launch(args: argparse.Namespace) -> None:
+    if _placeholder(args.config):
+        return
+    cfg = load_config(REPO / args.config, args.overrides)  # every --set names a real key
+    if args.node is not None and not _placeholder(args.node):
+        assert args.node in [n.name for n in cfg.cluster.nodes]
+
+
+def check_monitor(args: argparse.Namespace) -> None:
+    if args.target is not None and not _placeholder(args.target):
+        load_config(REPO / args.target)
+
+
+def check_pabal(args: argparse.Namespace, produced: set[Path]) -> None:
+    """Every input a subcommand reads is in the repository, a placeholder, or what another
+    README command writes (`pabal eval`'s directory)."""
+    inputs = {
+        "curves": lambda: args.runs,
+        "export": lambda: [args.run_dir],
+        "replay": lambda: [args.eval_dir],
+        "eval": lambda: [args.policy_safe, args.policy_nosafe],
+        "demo": lambda: [args.policy],
+    }[args.command]()
+    for path in inputs:
+        if not _placeholder(path) and path not in produced:
+            assert (REPO / path).exists(), f"pabal {args.command}: {path} is not in the repository"
+
+
+def check_python(command: list[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """`python -m MODULE ARGS` or `python SCRIPT ARGS`: the module or script parses ARGS (a
+    standard module, e.g. venv, exists); one needing the bench extras is skipped without."""
+    if command[1] == "-m":
+        module = command[2]
+        assert importlib.util.find_spec(module) is not None, module
+        if not module.startswith("pabal"):
+            return
+        run, argv = (lambda: runpy.run_module(module, run_name="__main__")), command[2:]
+    else:
+        script = REPO / command[1]
+        assert script.is_file(), command[1]
+        run, argv = (lambda: runpy.run_path(str(script), run_name="__main__")), command[1:]
+    try:
+        parse(monkeypatch, run, argv)
+    except ModuleNotFoundError as exc:
+        extras = " ".join(PYPROJECT["project"]["optional-dependencies"]["bench"])
+        if exc.name is None or exc.name.replace("_", "-") not in extras:
+            raise
+        pytest.skip(f"{command[1]} needs the bench extras ({exc.name})")
+
+
+def check_pip(command: list[str]) -> None:
+    """`pip install ...`: an extra that pyproject.toml defines, or a version of a dependency
+    that pyproject.toml admits."""
+    from packaging.requirements import Requirement
+
+    extras = PYPROJECT["project"]["optional-dependencies"]
+    wanted = {Requirement(r).name: Requirement(r) for r in PYPROJECT["project"]["dependencies"]}
+    for arg in command[2:]:
+        if arg.startswith(".["):
+            assert set(arg[2:-1].split(",")) <= set(extras), arg
+        elif not arg.startswith("-"):
+            pinned = Requirement(arg)
+            version = next(iter(pinned.specifier)).version
+            assert wanted[pinned.name].specifier.contains(version), arg
+
+
+def check_make(command: list[str]) -> None:
+    makefile = (REPO / "Makefile").read_text()
+    for target in (a for a in command[1:] if not a.startswith("-")):
+        assert re.search(rf"^{re.escape(target)}:", makefile, re.M), target
+
+
+def check_pytest(command: list[str]) -> None:
+    for path in (a for a in command[1:] if not a.startswith("-")):
+        assert (REPO / path).exists(), path
+
+
+def check_tensorboard(command: list[str]) -> None:
+    assert any(
+        r.startswith("tensorboard") for r in PYPROJECT["project"]["optional-dependencies"]["dev"]
+    )
+
+
+PROGRAMS = {*SCRIPTS, "python", "python3", "make", "pip", "pytest", "tensorboard"}
+COMMANDS = commands()
+
+
+def test_the_readme_shows_each_kind_of_command():
+    names = {Path(c[0]).name for c in COMMANDS}
+    assert names >= {*SCRIPTS, "python", "make", "pip", "pytest", "tensorboard"}, names
+    assert len(COMMANDS) >= 40
+
+
+@pytest.mark.parametrize("command", COMMANDS, ids=[" ".join(c) for c in COMMANDS])
+def test_command_parses_and_its_inputs_exist(command, monkeypatch):
+    name = Path(command[0]).name
+    if name in SCRIPTS:
+        args = parse(monkeypatch, lambda: _entry(name)(command[1:]), command)
+        if name == "pabal-launch":
+            check_launch(args)
+        elif name == "pabal-monitor":
+            check_monitor(args)
+        else:
+            evaluation = parse(monkeypatch, lambda: _entry(name)(["eval"]), ["pabal", "eval"])
+            check_pabal(args, produced={evaluation.out})
+    elif name.startswith("python"):
+        check_python(command, monkeypatch)
+    else:
+        {"pip": check_pip, "make": check_make, "pytest": check_pytest}.get(name, check_tensorboard)(
+            command
+        )
+
+
+def named_paths() -> list[str]:
+    """Paths in the repository that the README names: in links, code and its layout trees."""
+    words = [w for text in [*blocks(), *spans()] for w in text.split()]
+    words += re.findall(r"\]\(([^)]+)\)", README) + layout_paths()
+    paths = {w.strip("(),;:.'\"") for w in words}
+    return sorted(p for p in paths if p.split("/")[0] in TOP and ("/" in p or "." in p))
+
+
+def layout_paths() -> list[str]:
+    """Files a tree of the README names: an entry indented by two spaces is inside the
+    directory above it, and a bare file name in an entry's description is in its directory."""
+    found = []
+    for block in blocks():
+        top = here = ""
+        for line in block.splitlines():
+            words = line.split()
+            if not words:
+                continue
+            if line[:1].strip():  # a top entry
+                top = here = words[0] if words[0].endswith("/") else ""
+                found.append(words.pop(0))
+            elif re.match(r"  \S", line) and top:  # an entry inside it
+                entry = top + words.pop(0)
+                here = entry if entry.endswith("/") else top
+                found.append(entry)
+            names = (w.strip("(),;:`") for w in words)
+            found += [here + n for n in names if re.fullmatch(r"[\w-]+\.(py|yaml|md|sh|toml)", n)]
+    return found
+
+
+ENV_IDS = ("pabal/OnRampMerge-v0",)  # names like a path: checked as registered envs
+
+
+@pytest.mark.parametrize("path", named_paths())
+def test_every_path_the_readme_names_exists(path):
+    if path in ENV_IDS:
+        import gymnasium as gym
+
+        import pabal.env  # noqa: F401 (registers it)
+
+        gym.spec(path)
+    elif "*" in path:
+        assert list(REPO.glob(path)), path
+    elif not _placeholder(path):
+        assert (REPO / path).exists(), path
+
+
+def test_the_curves_command_draws_the_committed_runs(tmp_path):
+    from pabal.cli.pabal import main
+
+    (curves,) = [c for c in COMMANDS if c[:2] == ["pabal", "curves"]]
+    assert main([*curves[1:], "--out", str(tmp_path / "c.png")]) == 0
+    assert (tmp_path / "c.png").stat().st_size > 0
+
+
+def test_the_env_and_shield_snippet_runs():
+    (snippet,) = blocks("python")
+    scope: dict = {}
+    exec(compile(snippet, "README.md", "exec"), scope)
+    env, info = scope["env"], scope["info"]
+    try:
+        assert {"status", "n_active", "solve_ms"} <= set(info["shield"])
+        named = re.findall(r"shield/\w+", snippet)
+        assert named and set(named) <= set(env.metrics())
+    finally:
+        env.close()
