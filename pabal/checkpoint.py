@@ -63,10 +63,6 @@ class Recovery:
         return where + found + rebuilt
 
 
-def checkpoint_path(directory: Path, updates: int) -> Path:
-    return directory / f"ckpt-{updates:010d}.pt"
-
-
 def save_checkpoint(directory: Path, updates: int, state: dict[str, Any], keep: int) -> Path:
     """Write `ckpt-<updates>.pt` atomically, list it first in the index, and keep the `keep`
     newest listed checkpoints.
@@ -76,13 +72,14 @@ def save_checkpoint(directory: Path, updates: int, state: dict[str, Any], keep: 
     directory, raise CheckpointError and leave the previous checkpoints and the index exactly
     as they were.
     """
-    path = checkpoint_path(directory, updates)
+    path = directory / f"ckpt-{updates:010d}.pt"
     try:
         entry = Entry(path.name, updates, _save_atomic(path, state))
         listed, damage = read_index(directory)
         known = {entry.file} | {e.file for e in listed}
         history = _newest_first([entry, *listed, *_verified(directory, listed, known)[0]])
-        _write_json_atomic(directory / INDEX, [asdict(e) for e in history[:keep]])
+        kept = history[:keep] if damage is None else history
+        _write_json_atomic(directory / INDEX, [asdict(e) for e in kept])
     except OSError as exc:
         listed, _ = read_index(directory)
         last = listed[0].file if listed else "none"

@@ -105,7 +105,7 @@ def test_a_save_after_a_damaged_index_deletes_no_valid_checkpoint(tmp_path):
     (tmp_path / "latest.json").write_text('{"file": "x"')
     save_checkpoint(tmp_path, 400, state(400), keep=3)
     assert [p.read_bytes() for p in checkpoints(tmp_path)][1:] == before
-    assert [e.updates for e in read_index(tmp_path)[0]] == [400, 300, 200]
+    assert [e.updates for e in read_index(tmp_path)[0]] == [400, 300, 200, 100]
     save_checkpoint(tmp_path, 500, state(500), keep=3)  # from a whole index: retention again
     assert [e.updates for e in read_index(tmp_path)[0]] == [500, 400, 300]
     assert len(checkpoints(tmp_path)) == 3

@@ -1,7 +1,8 @@
 """`pabal-launch CONFIG`: start a training run described by a config file.
 
 Exit codes: 0 done, 1 the run failed (e.g. no final checkpoint could be written, or a cluster
-process kept crashing), 2 bad config or command line, 130 interrupted (after a final
+process kept crashing), 2 bad input (a config, the command line, an input file that cannot be
+read, or `--resume` of checkpoints none of which verifies), 130 interrupted (after a final
 checkpoint).
 """
 

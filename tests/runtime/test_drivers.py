@@ -3,12 +3,15 @@ evaluator's last evaluations, the owner's checkpoint of the roles beside it, and
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from pabal.checkpoint import load_latest
+from pabal.config import ConfigError
 from pabal.runtime import drivers
 from pabal.runtime.clock import StepClock
 from pabal.runtime.drivers import EvaluatorDriver, OwnerDriver
+from pabal.testing.damage import checkpoints, flip_byte
 from pabal.transport.base import Channel
 from pabal.transport.inproc import InProcTransport
 
@@ -113,6 +116,18 @@ def test_the_owners_checkpoint_keeps_and_restores_the_roles_beside_it(tiny):
     assert torch.equal(again[1].role.generator.get_state(), learner.role.generator.get_state())
     for driver in (*first, *again):
         driver.finish(final=False)
+
+
+def test_an_owner_refuses_checkpoints_that_do_not_verify_instead_of_starting_over(tiny):
+    """A restarted owner (a cluster restarts a crashed one) would otherwise train a second run
+    into the first one's directory; the worker exits for bad input and the run stops."""
+    cfg = tiny()
+    owner = OwnerDriver(cfg, 0, InProcTransport())
+    owner.finish(final=False)
+    for path in checkpoints(owner.directory):
+        flip_byte(path)
+    with pytest.raises(ConfigError, match=r"cannot resume: .* checksum mismatch"):
+        OwnerDriver(cfg, 0, InProcTransport())
 
 
 def test_timed_rules_follow_the_clock_they_are_given(tiny):
