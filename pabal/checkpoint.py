@@ -226,7 +226,10 @@ def _verify(path: Path, digests: set[str]) -> tuple[dict[str, Any], str]:
 
     if not path.is_file():
         raise CheckpointError("missing")
-    actual = _sha256(path)
+    try:
+        actual = _sha256(path)
+    except OSError as exc:
+        raise CheckpointError(f"cannot be read ({exc.strerror})") from None
     if any(d != actual for d in digests):
         raise CheckpointError("checksum mismatch")
     try:
