@@ -92,7 +92,7 @@ def save_checkpoint(directory: Path, updates: int, state: dict[str, Any], keep: 
 
 
 def save_best(directory: Path, state: dict[str, Any]) -> Path:
-    """Replace `best.pt` atomically (a crash leaves the previous best whole)."""
+    """Replace `best.pt` atomically, with its digest (a crash leaves the previous best whole)."""
     path = directory / BEST
     try:
         _save_atomic(path, state)
@@ -124,15 +124,15 @@ def _save_atomic(path: Path, state: dict[str, Any]) -> str:
 
 
 def load_best(directory: Path) -> dict[str, Any]:
-    import torch
-
+    """`best.pt`, checked against the digest written beside it as a checkpoint is."""
     path = directory / BEST
+    if not path.exists():
+        raise CheckpointError(f"{path}: no best policy yet (written at an evaluation)")
+    recorded = _read_digest(path)
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise CheckpointError(f"{path}: no best policy yet (written at an evaluation)") from None
-    except Exception as exc:
-        raise CheckpointError(f"{path}: unreadable ({_reason(exc)})") from None
+        return _verify(path, set() if recorded is None else {recorded})[0]
+    except CheckpointError as exc:
+        raise CheckpointError(f"{path}: {exc}") from None
 
 
 def load_latest(directory: Path) -> dict[str, Any]:

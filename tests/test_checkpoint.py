@@ -20,9 +20,11 @@ import torch
 from pabal.checkpoint import (
     CheckpointError,
     NoCheckpoint,
+    load_best,
     load_latest,
     read_index,
     recover,
+    save_best,
     save_checkpoint,
 )
 from pabal.config import ConfigError
@@ -57,6 +59,14 @@ def test_nothing_written_yet(tmp_path):
         load_latest(tmp_path)
     with pytest.raises(NoCheckpoint):
         recover(tmp_path)
+
+
+def test_a_damaged_best_policy_is_refused(tmp_path):
+    save_best(tmp_path, state(7))
+    assert load_best(tmp_path)["version"] == 7
+    flip_byte(tmp_path / "best.pt")
+    with pytest.raises(CheckpointError, match=r"best\.pt: checksum mismatch"):
+        load_best(tmp_path)
 
 
 def test_each_checkpoint_carries_its_digest(tmp_path):
