@@ -7,6 +7,7 @@ from. `load_config` is the single entry point; `ConfigError` carries one printab
 
 from __future__ import annotations
 
+import copy
 import os
 import re
 from pathlib import Path
@@ -14,6 +15,8 @@ from typing import Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from pabal.inputs import InputError, read_text
 
 
 class Strict(BaseModel):
@@ -532,17 +535,24 @@ def _expand(spec: str, counts: dict[str, int]) -> list[tuple[str, int]]:
     return [(role, i) for i in range(first, last + 1)]
 
 
-class ConfigError(Exception):
+class ConfigError(InputError):
     """A configuration problem, printable as one line: source, key path, what was expected."""
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> TrainConfig:
-    """Read a YAML file (or the defaults when path is None), apply `--set` overrides, validate."""
+    """Read a YAML file (or the defaults when path is None), apply `--set` overrides, validate.
+
+    An error names where the offending value came from: the `--set` that set the key (or, for
+    an error of no one key, `--set` when the file alone is valid), otherwise the file."""
     source = str(path) if path is not None else "<defaults>"
-    data = _read_yaml(Path(path)) if path is not None else {}
+    read = _read_yaml(Path(path)) if path is not None else {}
+    data = copy.deepcopy(read)
     for item in overrides:
         _apply_override(data, item, source)
-    return validate_config(data, source)
+    try:
+        return TrainConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"{_blamed(exc, read, overrides, source)}: {_first_error(exc)}") from None
 
 
 def validate_config(data: dict[str, Any], source: str = "<config>") -> TrainConfig:
@@ -553,6 +563,22 @@ def validate_config(data: dict[str, Any], source: str = "<config>") -> TrainConf
         raise ConfigError(f"{source}: {_first_error(exc)}") from None
 
 
+def _blamed(exc: ValidationError, read: dict[str, Any], overrides: list[str], source: str) -> str:
+    """Where the first error's value came from: `--set KEY=VALUE` or the file."""
+    loc = tuple(str(p) for p in exc.errors()[0]["loc"])
+    for item in reversed(overrides):  # the last --set of a key is the one that counts
+        key = tuple(item.partition("=")[0].split("."))
+        if loc and (key[: len(loc)] == loc or loc[: len(key)] == key):
+            return f"--set {item}"
+    if overrides and not loc:
+        try:
+            TrainConfig.model_validate(read)
+        except ValidationError:
+            return source
+        return "--set"
+    return source
+
+
 def dump_config(config: TrainConfig) -> str:
     """The resolved config as YAML, suitable for `load_config` (saved in every run directory)."""
     return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
@@ -560,11 +586,9 @@ def dump_config(config: TrainConfig) -> str:
 
 def _read_yaml(path: Path) -> dict[str, Any]:
     try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
+        text = read_text(path)
+    except InputError as exc:
+        raise ConfigError(str(exc)) from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -19,7 +19,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pabal.checkpoint import INDEX
 from pabal.config import ConfigError, TrainConfig, dump_config, load_config
+from pabal.inputs import read_bytes
 
 # Every event a run records and its line in train.log; the fields are the placeholders.
 EVENT_LINES: dict[str, str] = {
@@ -90,25 +92,33 @@ class RunDir:
             probe.unlink()
         except OSError as exc:
             raise ConfigError(f"run.dir: cannot write in {root} ({exc.strerror})") from None
-        if not resume and (self.checkpoints / "latest.json").exists():
+        if not resume and holds_checkpoints(root):
             raise ConfigError(
-                f"run.name: {root} already holds a run; pass --resume or pick another run.name"
+                f"run.name: {root} already holds a run; pass --resume to continue it, --fresh "
+                "to start it over, or pick another run.name"
             )
         self.started = time.time()
-        self._metrics = open(root / "metrics.csv", "a", newline="")  # noqa: SIM115 (held for the run)
+        try:  # held open for the run
+            self._metrics = open(root / "metrics.csv", "a", newline="")  # noqa: SIM115
+            self._log = open(root / "train.log", "a")  # noqa: SIM115
+            self._events = open(root / "events.jsonl", "a")  # noqa: SIM115
+            self._tb = _tensorboard_writer(root / "tb")
+        except OSError as exc:
+            raise ConfigError(f"run.dir: cannot write {exc.filename} ({exc.strerror})") from None
         self._csv = csv.writer(self._metrics)
         if self._metrics.tell() == 0:
             self._csv.writerow(["time", "env_steps", "updates", "name", "value"])
-        self._log = open(root / "train.log", "a")  # noqa: SIM115 (held for the run)
-        self._events = open(root / "events.jsonl", "a")  # noqa: SIM115 (held for the run)
-        self._tb = _tensorboard_writer(root / "tb")
 
     @staticmethod
     def config_path(root: Path) -> Path:
         return root / "config.yaml"
 
     def save_config(self, config: TrainConfig) -> None:
-        self.config_path(self.root).write_text(dump_config(config))
+        path = self.config_path(self.root)
+        try:
+            path.write_text(dump_config(config))
+        except OSError as exc:
+            raise ConfigError(f"run.dir: cannot write {path} ({exc.strerror})") from None
 
     @classmethod
     def load_config(cls, root: Path, overrides: list[str]) -> TrainConfig:
@@ -144,7 +154,7 @@ class RunDir:
         if not path.exists():
             return []
         events = []
-        for raw in path.read_text(errors="replace").splitlines():
+        for raw in read_bytes(path).decode("utf-8", errors="replace").splitlines():
             try:
                 entry = json.loads(raw)
                 when, kind = float(entry.pop("time")), str(entry.pop("event"))
@@ -160,6 +170,27 @@ class RunDir:
         self._events.close()
         if self._tb is not None:
             self._tb.close()
+
+
+def holds_checkpoints(root: Path) -> bool:
+    """Whether the run directory `root` holds a checkpoint or an index of them (whole or not)."""
+    directory = root / "checkpoints"
+    return (directory / INDEX).exists() or any(directory.glob("ckpt-*.pt"))
+
+
+def set_aside(root: Path) -> Path | None:
+    """Move an earlier run's directory to `<name>.old-<n>` (the first n free), so that a fresh
+    start deletes nothing; None when there was none."""
+    if not root.is_dir() or not any(root.iterdir()):
+        return None
+    n = 1
+    while (aside := root.with_name(f"{root.name}.old-{n}")).exists():
+        n += 1
+    try:
+        root.rename(aside)
+    except OSError as exc:
+        raise ConfigError(f"--fresh: cannot move {root} to {aside} ({exc.strerror})") from None
+    return aside
 
 
 def _tensorboard_writer(path: Path) -> Any:

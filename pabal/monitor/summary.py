@@ -7,7 +7,7 @@ so it works the same for single-process and cluster runs, on any machine that ha
 from __future__ import annotations
 
 import csv
-import json
+import io
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -19,7 +19,9 @@ from rich.table import Table
 from rich.text import Text
 
 from pabal import metrics
+from pabal.checkpoint import read_index
 from pabal.config import TrainConfig, load_config
+from pabal.inputs import InputError, read_text
 from pabal.messages import EvalMessage
 from pabal.monitor.state import SUPERSEDED, jsonable
 from pabal.monitor.view import duration, si
@@ -31,7 +33,7 @@ RECENT_EPISODES = 20
 LOSS_KEYS = (metrics.CRITIC_LOSS, metrics.POLICY_LOSS)
 
 
-class SummaryError(Exception):
+class SummaryError(InputError):
     """The run directory cannot be read; one printable line."""
 
 
@@ -92,7 +94,10 @@ class RunSummary:
 
 # ------------------------------------------------------------------------ reading
 def is_run_dir(path: Path) -> bool:
-    return path.is_dir() and any((path / name).exists() for name in RUN_FILES)
+    try:
+        return path.is_dir() and any((path / name).exists() for name in RUN_FILES)
+    except OSError as exc:  # a directory that may not be searched
+        raise SummaryError(f"{path}: cannot read ({exc.strerror})") from None
 
 
 def read_rows(run_dir: Path) -> list[Row]:
@@ -100,25 +105,28 @@ def read_rows(run_dir: Path) -> list[Row]:
     path = run_dir / "metrics.csv"
     if not path.exists():
         return []
-    rows: list[Row] = []
-    offset = last = 0.0
     try:
-        with open(path, newline="") as f:
-            reader = csv.reader(f)
-            head = next(reader, None)
-            if head is not None and head != COLUMNS:
-                raise SummaryError(f"{path}: expected columns {','.join(COLUMNS)}")
-            for raw in reader:
-                row = _parse_row(raw)
-                if row is None:
-                    continue
-                if row.time + offset < last:  # a resumed run restarts its clock
-                    offset = last
-                last = row.time + offset
-                rows.append(Row(last, row.env_steps, row.updates, row.name, row.value))
-    except OSError as exc:
-        raise SummaryError(f"{path}: cannot read ({exc.strerror})") from None
-    return rows
+        reader = csv.reader(io.StringIO(read_text(path), newline=""))
+        head = next(reader, None)
+        if head is not None and head != COLUMNS:
+            raise SummaryError(f"{path}: expected columns {','.join(COLUMNS)}")
+        return _monotonic([row for row in map(_parse_row, reader) if row is not None])
+    except InputError as exc:
+        raise SummaryError(str(exc)) from None
+    except csv.Error as exc:  # e.g. a NUL byte
+        raise SummaryError(f"{path}: not CSV ({exc})") from None
+
+
+def _monotonic(rows: list[Row]) -> list[Row]:
+    """The rows with wall time made monotonic: a resumed run restarts its clock."""
+    out: list[Row] = []
+    offset = last = 0.0
+    for row in rows:
+        if row.time + offset < last:
+            offset = last
+        last = row.time + offset
+        out.append(Row(last, row.env_steps, row.updates, row.name, row.value))
+    return out
 
 
 def _parse_row(raw: list[str]) -> Row | None:
@@ -136,11 +144,9 @@ def read_config(run_dir: Path) -> TrainConfig | None:
 
 
 def latest_checkpoint(run_dir: Path) -> int | None:
-    try:
-        entries = json.loads((run_dir / "checkpoints" / "latest.json").read_text())
-        return int(entries[0]["updates"])
-    except (OSError, ValueError, KeyError, IndexError, TypeError):
-        return None
+    """The newest checkpoint the index lists (None: no index, or a damaged one)."""
+    listed, _ = read_index(run_dir / "checkpoints")
+    return max((e.updates for e in listed), default=None)
 
 
 def eval_points(rows: Sequence[Row]) -> list[EvalPoint]:
@@ -350,15 +356,17 @@ def _done(s: RunSummary) -> str:
     )
 
 
-def _eval(s: RunSummary) -> str:
+def eval_line(s: RunSummary) -> str:
+    """The final evaluation and the best, or that none ran: the summary's and a stopping run's
+    last line say it alike."""
     p, best = s.final_eval, s.best_eval
     if p is None or best is None:
-        return "none"
+        return "no evaluation ran"
     mean = f", mean {p.return_mean:.2f}" if p.return_mean is not None else ""
     rates = "".join(f", {name} {100 * v:.0f}%" for name, v in s.final_outcomes.items())
     return (
-        f"score {p.score:.2f}{mean}{rates} at updates {p.updates:,} "
-        f"({s.evaluations} evaluations; best {best.score:.2f} at {best.updates:,})"
+        f"final eval score {p.score:.2f}{mean}{rates} at updates {p.updates:,} "
+        f"({s.evaluations} in all; best {best.score:.2f} at {best.updates:,})"
     )
 
 
@@ -412,7 +420,7 @@ def render_summary(s: RunSummary) -> Table:
             f"{duration(s.wall_time_s)} in {s.sessions} session(s), "
             f"{si(s.env_steps_per_s)} env steps/s, {si(s.updates_per_s)} updates/s",
         ),
-        ("final eval", _eval(s)),
+        ("evaluations", eval_line(s)),
         *([("time to quality", _quality(s))] if s.final_outcomes else []),  # success rates
         *([("verdict", s.verdict)] if s.verdict else []),
         (
@@ -451,7 +459,10 @@ def write_plots(run_dir: Path, rows: Sequence[Row] | None = None) -> list[Path]:
     cfg = read_config(run_dir)
     target = None if cfg is None else cfg.eval.target_success
     out = run_dir / "plots"
-    out.mkdir(exist_ok=True)
+    try:
+        out.mkdir(exist_ok=True)
+    except OSError as exc:
+        raise SummaryError(f"{out}: cannot write the plots there ({exc.strerror})") from None
     written = []
     for name, draw in PLOTS:
         fig = _plot_outcomes(plt, rows, target) if name == OUTCOMES_PLOT else draw(plt, rows)

@@ -67,6 +67,8 @@ def test_cluster_trains_to_budget_and_checkpoints(tmp_path):
     proc = launch(path)
     out, _ = proc.communicate(timeout=240)
     assert proc.returncode == 0, out
+    last = out.strip().splitlines()[-1]  # stdout is a pipe, not a terminal
+    assert last.startswith("stopped; final eval score ") and "; best " in last, last
     root = tmp_path / "runs" / "c"
     state = load_latest(root / "checkpoints")
     assert state["owner"]["version"] >= 300
@@ -135,9 +137,11 @@ def test_resume_continues_from_checkpoint(tmp_path):
     assert first.returncode == 0, out
     root = tmp_path / "runs" / "c"
     done = load_latest(root / "checkpoints")["owner"]["version"]
+    (root / "checkpoints" / "latest.json").write_text('{"file": "x"')  # a crash mid-write
     again = launch(path, "--resume", "--set", "budget.updates=400")
     out, _ = again.communicate(timeout=240)
     assert again.returncode == 0, out
+    assert f"resuming from ckpt-{done:010d}.pt (updates {done:,}): latest.json is not valid" in out
     state = load_latest(root / "checkpoints")
     assert state["owner"]["version"] >= 400
     owner_log = (root / "logs" / "owner-0.log").read_text()
