@@ -165,14 +165,15 @@ def check_pabal(args: argparse.Namespace, produced: set[Path]) -> None:
 
 
 def check_python(command: list[str], monkeypatch: pytest.MonkeyPatch) -> None:
-    """`python -m MODULE ARGS` or `python SCRIPT ARGS`: the module or script parses ARGS (a
-    standard module, e.g. venv, exists); one needing the bench extras is skipped without."""
+    """`python -m MODULE ARGS` or `python SCRIPT ARGS`: the module's main or the script parses
+    ARGS (a standard module, e.g. venv, exists); one needing the bench extras is skipped
+    without them."""
     if command[1] == "-m":
         module = command[2]
         assert importlib.util.find_spec(module) is not None, module
         if not module.startswith("pabal"):
             return
-        run, argv = (lambda: runpy.run_module(module, run_name="__main__")), command[2:]
+        run, argv = (lambda: importlib.import_module(module).main()), command[2:]
     else:
         script = REPO / command[1]
         assert script.is_file(), command[1]
