@@ -17,6 +17,7 @@ import torch
 from pabal.algo.dsac import DSACModel, DSACOptimizer
 from pabal.algo.networks import TanhGaussianPolicy
 from pabal.config import ConfigError, EnvConfig, TrainConfig, batch_shares
+from pabal.messages import Scope, Shapes
 from pabal.replay import ReplayBuffer
 from pabal.roles.actor import ActorRole, Demonstrator
 from pabal.roles.buffer import BufferRole, SampleToInsertRatio
@@ -95,6 +96,22 @@ def build_model(cfg: TrainConfig, env: gym.Env, device: torch.device) -> DSACMod
     obs_dim, low, high = space_dims(env)
     model = DSACModel(obs_dim, torch.from_numpy(low), torch.from_numpy(high), cfg.algo)
     return model.to(device) if device.type != "cpu" else model
+
+
+def scope(cfg: TrainConfig) -> Scope:
+    """What the run's processes can send, with the env's and the model's sizes."""
+    return Scope.of(cfg, model_shapes(cfg))
+
+
+def model_shapes(cfg: TrainConfig) -> Shapes:
+    """The env's dimensions and the model's weight groups, from a model built for the count
+    alone (with torch's random state left as it was)."""
+    env = make_env(cfg.env)
+    obs_dim, low, high = space_dims(env)
+    env.close()
+    with torch.random.fork_rng(devices=[]):
+        model = DSACModel(obs_dim, torch.from_numpy(low), torch.from_numpy(high), cfg.algo)
+    return Shapes(obs_dim, low.size, {g: model.flat[g].numel() for g in DSACModel.GROUPS})
 
 
 def build_policy(cfg: TrainConfig, env: gym.Env) -> TanhGaussianPolicy:

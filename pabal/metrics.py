@@ -22,6 +22,8 @@ Q_MEAN = "learner/q_mean"
 Q_STD = "learner/q_std"
 ENTROPY = "learner/entropy"
 ALPHA = "learner/alpha"
+# What a learner's gradients report (`Gradients.stats`); the owner takes no other names.
+LEARNER_STATS = frozenset({CRITIC_LOSS, POLICY_LOSS, Q_MEAN, Q_STD, ENTROPY, ALPHA})
 STALE_DROPPED = "owner/stale_dropped"  # gradients the owner dropped as computed on old weights
 BUFFER_SIZE = "buffer/size"  # transitions stored, over all buffers
 
@@ -46,6 +48,9 @@ def learning_rate(group: str) -> str:
 SUCCESS_RATE = outcome_rate("success")
 # The merge env's episode outcomes, in the order tables and plots list them.
 NAMED_OUTCOMES = ("success", "collision", "accel_lane_end", "off_road", "timeout")
+# What an episode may report as its outcome: none (envs without outcomes, as Pendulum), one of
+# the above, or "running" (the time limit ended it first).
+OUTCOMES = frozenset({"", "running", *NAMED_OUTCOMES})
 
 
 def outcome_rates(outcomes: Iterable[str]) -> dict[str, float]:

@@ -9,7 +9,8 @@
 Arrays travel as {"dtype": "<f4", "shape": [..], "data": raw bytes}. `decode` checks the
 envelope, the type, every field's type, array dtypes, shapes and sizes, and that float arrays
 are finite; anything else raises `WireError`, which receivers drop and count by channel and
-reason.
+reason (`count_rejected`). Receivers then check what the values mean (`check_meaning`), and
+refuse and count what no process of the run could have sent in the same way.
 """
 
 from __future__ import annotations
@@ -19,22 +20,33 @@ import functools
 import math
 import types
 import typing
+from collections import Counter
 from typing import Any, Literal
 
 import msgpack
 import numpy as np
 
-from pabal.messages import SCHEMA_VERSION, Batch
-from pabal.transport.channels import CHANNELS
+from pabal.messages import SCHEMA_VERSION, Batch, Scope
+from pabal.transport.channels import CHANNELS, Channel
 
 # Larger arrays are refused outright (a full weight broadcast of the paper's nets is ~5 MB).
 MAX_ARRAY_BYTES = 64 << 20
 ALLOWED_DTYPES = {"<f4", "<f8", "|u1", "<i4", "<i8", "|b1"}
 
 
-# Which check refused a message; receivers count each under `wire_error/<reason>`.
+# Which check refused a message; receivers count each under `wire_error/<reason>`. "meaning":
+# it decodes, but to values no process of the run could send (`messages.Scope`).
 Reason = Literal[
-    "unpack", "envelope", "version", "run", "type", "schema", "array", "nonfinite", "sequence"
+    "unpack",
+    "envelope",
+    "version",
+    "run",
+    "type",
+    "schema",
+    "array",
+    "nonfinite",
+    "sequence",
+    "meaning",
 ]
 
 
@@ -99,6 +111,20 @@ def decode(data: bytes, expected: type, run: str) -> Envelope:
     if not isinstance(body, dict):
         raise WireError("envelope", "body is not a map")
     return Envelope(run=run, sender=sender, seq=seq, body=_build(expected, body))
+
+
+def check_meaning(channel: Channel, message: Any, scope: Scope | None) -> None:
+    """Raise WireError("meaning") if no process of the run could have sent `message` (or the
+    reply) on `channel`; with no scope (a monitor without the run's config) nothing is known."""
+    why = None if scope is None else CHANNELS[channel].fault(message, scope)
+    if why is not None:
+        raise WireError("meaning", f"{channel.value}: {why}")
+
+
+def count_rejected(counts: Counter[str], channel: Channel, error: WireError) -> None:
+    """A refused message, in a receiver's counters: by channel and by reason."""
+    counts[f"rejected/{channel.value}"] += 1
+    counts[f"wire_error/{error.reason}"] += 1
 
 
 def _pack(value: Any) -> Any:

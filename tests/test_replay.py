@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pabal.messages import BatchRequest, TransitionChunk
+from pabal import builder
+from pabal.messages import UNLIMITED_CREDIT, BatchRequest, TransitionChunk
 from pabal.replay import ReplayBuffer
-from pabal.roles.buffer import UNLIMITED, BufferRole, SampleToInsertRatio
+from pabal.roles.buffer import BufferRole, SampleToInsertRatio
+from pabal.transport.base import Channel
 from pabal.transport.inproc import InProcTransport
 
 
@@ -91,13 +93,18 @@ def test_ratio_limiter_disabled_only_checks_min_size():
     limiter = SampleToInsertRatio(samples_per_insert=None, min_size=5, tolerance=1)
     assert not limiter.can_sample(4, 0, 1)
     assert limiter.can_sample(5, 10**9, 256)
-    assert limiter.insert_credit(10**9, 0) == UNLIMITED
+    assert limiter.insert_credit(10**9, 0) == UNLIMITED_CREDIT
 
 
-@pytest.mark.parametrize("size", [-1, 0, 10**9])
-def test_buffer_refuses_impossible_batch_sizes(size):
-    """A well-formed request of a size outside 1..capacity is refused and counted."""
+@pytest.mark.parametrize("size", [-1, 0, 17])
+def test_buffer_never_sees_a_batch_size_no_learner_asks_for(tiny, size):
+    """A negative size would crash the sampler, a huge one exhaust memory: a request outside
+    1..algo.batch_size (16) is refused and counted before the buffer sees it."""
+    transport = InProcTransport(scope=builder.scope(tiny()))
     replay = ReplayBuffer(100, 3, 1)
-    role = BufferRole(0, replay, SampleToInsertRatio(None, 1, 1.0), InProcTransport(), seed=0)
-    assert role._answer(BatchRequest(batch_size=size)).batch is None
-    assert role.rejected == 1
+    BufferRole(0, replay, SampleToInsertRatio(None, 1, 1.0), transport, seed=0)
+    replay.add(chunk(0, 4, act_dim=1))
+    assert transport.request(Channel.BATCH, 0, BatchRequest(batch_size=size))() is None
+    assert transport.counters() == {"rejected/batch": 1, "wire_error/meaning": 1}
+    reply = transport.request(Channel.BATCH, 0, BatchRequest(batch_size=16))()
+    assert reply.batch is not None and len(reply.batch.reward) == 16

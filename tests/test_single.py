@@ -46,6 +46,8 @@ def test_trains_and_writes_run_directory(tiny):
     weights = state["owner"]["weights"]
     assert torch.equal(weights["policy"], trainer.model.flat["policy"].data.detach())
     assert summary.evaluations[-1].version == summary.updates
+    refused = {k: v for k, v in trainer.transport.counters().items() if "rejected" in k}
+    assert trainer.transport.scope is not None and not refused  # the roles send what they may
 
 
 def test_same_seed_same_metrics(tmp_path, tiny):

@@ -167,6 +167,7 @@ def _resolve(args: argparse.Namespace) -> tuple[TrainConfig | None, str, list[st
 
 
 def _live(args: argparse.Namespace) -> int:
+    from pabal.messages import Scope
     from pabal.monitor import live
     from pabal.monitor.state import Limits, Thresholds, Tracker, expected_processes
     from pabal.monitor.summary import eval_history
@@ -187,7 +188,8 @@ def _live(args: argparse.Namespace) -> int:
             tracker.observe_eval(ev, None)
     tls = live.monitor_tls(cfg) if cfg is not None else None
     connect_timeout = args.wait if args.once else 2.0
-    source = live.ZenohSource(run, endpoints, tls, connect_timeout_s=connect_timeout)
+    scope = Scope.of(cfg) if cfg is not None else None
+    source = live.ZenohSource(run, endpoints, tls, connect_timeout, scope)
     console = Console()
     try:
         if args.once:

@@ -18,7 +18,7 @@ from rich.console import Console
 from rich.live import Live
 
 from pabal.config import TrainConfig
-from pabal.messages import EpisodeMessage, EvalMessage, Heartbeat
+from pabal.messages import EpisodeMessage, EvalMessage, Heartbeat, Scope
 from pabal.monitor.state import Limits, Link, Snapshot, Tracker, changes
 from pabal.monitor.view import ascii_only, render
 from pabal.transport import keys
@@ -45,8 +45,10 @@ class ZenohSource:
         endpoints: Sequence[str],
         tls: dict[str, Any] | None = None,
         connect_timeout_s: float = 2.0,
+        scope: Scope | None = None,
     ) -> None:
         self.run = run
+        self.scope = scope  # what the run can send, from its config (None: not known)
         self.endpoints = tuple(endpoints)
         self.tls = tls
         self.connect_timeout_s = connect_timeout_s
@@ -65,7 +67,7 @@ class ZenohSource:
             tls=self.tls,
         )
         try:
-            transport = ZenohTransport(conf, run=self.run, sender="monitor")
+            transport = ZenohTransport(conf, run=self.run, sender="monitor", scope=self.scope)
         except zenoh.ZError as exc:
             self.error = str(exc).split(" at /")[0]
             return

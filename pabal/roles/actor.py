@@ -120,10 +120,6 @@ class ActorRole:
         """Transitions waiting for the next chunk."""
         return len(self._chunk)
 
-    @property
-    def rejected(self) -> int:
-        return self.copy.rejected
-
     def step(self) -> bool:
         self.update()
         action = self.select_action(self._obs)

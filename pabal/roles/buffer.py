@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pabal.messages import Batch, BatchReply, BatchRequest, TransitionChunk
+from pabal.messages import UNLIMITED_CREDIT, Batch, BatchReply, BatchRequest, TransitionChunk
 from pabal.replay import ReplayBuffer
 from pabal.transport.base import Channel, Subscription, Transport
-
-UNLIMITED = 2**31 - 1  # the insert credit without a ratio
 
 
 class SampleToInsertRatio:
@@ -38,13 +36,15 @@ class SampleToInsertRatio:
     def insert_credit(self, inserted: int, sampled: int) -> int:
         """Inserts that keep the surplus within the tolerance (the minimum size first)."""
         if self.samples_per_insert is None:
-            return UNLIMITED
+            return UNLIMITED_CREDIT
         room = (self.tolerance - self._surplus(inserted, sampled)) / self.samples_per_insert
         return max(int(room), 0)
 
 
 class BufferRole:
-    """One replay shard. Actors publish to it; learners request batches from it."""
+    """One replay shard. Actors publish to it; learners request batches from it. The transport
+    delivers only chunks and requests of the run's sizes (`TransitionChunk.fault`,
+    `BatchRequest.fault`)."""
 
     def __init__(
         self,
@@ -61,7 +61,6 @@ class BufferRole:
         self.rng = np.random.default_rng(seed)
         self.sampled = 0
         self.refused = 0
-        self.rejected = 0
         self._inbox: Subscription[TransitionChunk] = transport.subscribe(Channel.TRANSITIONS, index)
         transport.serve(Channel.BATCH, index, self._answer)
 
@@ -69,23 +68,8 @@ class BufferRole:
         """Insert whatever actors have sent."""
         chunks = self._inbox.drain()
         for chunk in chunks:
-            if self._fits(chunk):
-                self.replay.add(chunk)
-            else:
-                self.rejected += 1
+            self.replay.add(chunk)
         return bool(chunks)
-
-    def _fits(self, chunk: TransitionChunk) -> bool:
-        """Shapes match this buffer and one another (the wire checked types and finiteness)."""
-        n, r = len(chunk.reward), self.replay
-        return (
-            chunk.reward.shape == (n,)
-            and chunk.obs.shape == (n, r.obs.shape[1])
-            and chunk.next_obs.shape == (n, r.obs.shape[1])
-            and chunk.action.shape == (n, r.action.shape[1])
-            and chunk.terminated.shape == (n,)
-            and chunk.truncated.shape == (n,)
-        )
 
     def sample(self, batch_size: int) -> Batch[np.ndarray] | None:
         """A uniform batch, or None while the buffer is too empty or the ratio says wait."""
@@ -97,11 +81,6 @@ class BufferRole:
         return self.replay.sample(batch_size, self.rng)
 
     def _answer(self, request: BatchRequest) -> BatchReply:
-        """A batch; a size outside 1..capacity (a negative one would crash the sampler, a huge
-        one exhaust memory) is refused and counted."""
-        if not 1 <= request.batch_size <= self.replay.capacity:
-            self.rejected += 1
-            return BatchReply(batch=None)
         return BatchReply(batch=self.sample(request.batch_size))
 
     def insert_credit(self) -> int:

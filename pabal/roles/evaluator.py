@@ -105,10 +105,6 @@ class EvaluatorRole:
     def version(self) -> int:
         return self.copy.version
 
-    @property
-    def rejected(self) -> int:
-        return self.copy.rejected
-
     def play(self, evaluation: Evaluation) -> EvalMessage | None:
         """Play the evaluation's next episode (a process heartbeats between them); after the
         last, publish the result and return it."""

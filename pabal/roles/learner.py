@@ -82,11 +82,8 @@ class LearnerRole:
             return
         latest = received[-1]
         if (latest.incarnation, latest.version) > (self.model.incarnation, self.model.version):
-            groups = {g: wire_tensor(v) for g, v in latest.groups.items()}
-            try:
-                self.model.load_weights(groups, latest.version, latest.incarnation)
-            except (KeyError, ValueError):
-                self.rejected += 1
+            groups = {g: wire_tensor(v) for g, v in latest.groups.items()}  # of the model's sizes
+            self.model.load_weights(groups, latest.version, latest.incarnation)
 
     def step(self) -> bool:
         """One batch -> one gradient message; False when no buffer had a batch to give."""
@@ -161,10 +158,8 @@ class LearnerRole:
         return self.clock() - self._last_gradient_at > PACE_TIMEOUT_S
 
     def _fits(self, batch: Batch[np.ndarray]) -> bool:
-        n, obs_dim = self.batch_size, self.model.policy.net[0].in_features
-        act_dim = self.model.policy.act_dim
-        shapes = [(n, obs_dim), (n, act_dim), (n,), (n, obs_dim), (n,)]
-        return all(x.shape == s for x, s in zip(batch, shapes, strict=True))
+        """The size asked for (the transport delivers only batches of the run's shapes)."""
+        return len(batch.reward) == self.batch_size
 
     def _to_torch(self, batch: Batch[np.ndarray]) -> Batch[torch.Tensor]:
         return Batch(*(torch.from_numpy(np.ascontiguousarray(x)).to(self.device) for x in batch))

@@ -13,9 +13,6 @@ from pabal.roles.rounds import RoundPlan
 from pabal.runtime.clock import WALL_CLOCK, Clock
 from pabal.transport.base import Channel, Subscription, Transport
 
-# Larger entries would overflow Adam's float32 second moment (g^2 > 3.4e38) and kill those
-# coordinates for good; anything below is left to Adam, which is invariant to gradient scale.
-MAX_ABS_GRADIENT = 1e15
 # sync: the current round, still missing some shares this long after it could first be
 # applied, is applied with the shares it has, so a dead or restarting learner slows training but
 # does not stop it.
@@ -144,20 +141,8 @@ class ParameterOwnerRole:
             self.publish(groups=[self.plan.enabled_by(self.version)])
 
     def _fits(self, msg: Gradients[np.ndarray]) -> bool:
-        """Sizes match the model, values are finite, and the version is not from the future."""
-        flat = self.model.flat
-        pairs = [(msg.critic, "critic"), (msg.batch_mean_std, "mean_std")]
-        if (msg.policy is None) != (msg.log_alpha is None):
-            return False
-        if msg.policy is not None:
-            pairs += [(msg.policy, "policy"), (msg.log_alpha, "log_alpha")]
-        for array, group in pairs:
-            if array.shape != (flat[group].numel(),) or not np.isfinite(array).all():
-                return False
-            if group != "mean_std" and array.size and np.abs(array).max() > MAX_ABS_GRADIENT:
-                return False
-        if msg.version < 0 or msg.samples < 1 or not 0 <= msg.learner < self.learners:
-            return False
+        """This learner's round, on weights not from this owner's future (sizes, magnitudes
+        and indices the transport has checked: `Gradients.fault`)."""
         if not self.plan.may_compute(msg.learner, msg.round, msg.version):
             return False  # not this learner's round, or weights too old for it
         return msg.incarnation != self.model.incarnation or msg.version <= self.version

@@ -21,13 +21,13 @@ def load_policy(policy: TanhGaussianPolicy, flat: np.ndarray | None) -> bool:
 
 
 class PolicyCopy:
-    """Takes the newest weights by (incarnation, version); counts broadcasts that do not fit."""
+    """Takes the newest weights by (incarnation, version). The transport delivers only the
+    policy of this run's size (`Channel.POLICY`'s meaning)."""
 
     def __init__(self, policy: TanhGaussianPolicy, transport: Transport) -> None:
         self.policy = policy
         self.version = -1
         self.incarnation = -1
-        self.rejected = 0
         self._weights: Subscription[WeightsMessage] = transport.subscribe(Channel.POLICY)
 
     def update(self) -> None:
@@ -37,7 +37,7 @@ class PolicyCopy:
         latest = received[-1]
         if (latest.incarnation, latest.version) <= (self.incarnation, self.version):
             return
-        if load_policy(self.policy, latest.groups.get("policy")):
-            self.incarnation, self.version = latest.incarnation, latest.version
-        else:
-            self.rejected += 1
+        with torch.no_grad():
+            flat = torch.from_numpy(latest.groups["policy"].copy())
+            torch.nn.utils.vector_to_parameters(flat, self.policy.parameters())
+        self.incarnation, self.version = latest.incarnation, latest.version

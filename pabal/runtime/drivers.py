@@ -116,7 +116,6 @@ class ActorDriver:
             "episodes": r.episodes,
             "weight_version": r.version,
             "paused": self.paused,
-            "rejected": r.rejected,
             "env_failures": r.env_failures,
         }
 
@@ -184,7 +183,6 @@ class BufferDriver:
             "inserted": r.replay.inserted,
             "sampled": r.sampled,
             "refused": r.refused,
-            "rejected": r.rejected,
             "accepting": float(r.insert_credit() > 0),
         }
 
@@ -409,7 +407,7 @@ class EvaluatorDriver:
 
     def counters(self) -> dict[str, float]:
         r = self.role
-        return {"weight_version": r.version, "evaluations": r.evaluations, "rejected": r.rejected}
+        return {"weight_version": r.version, "evaluations": r.evaluations}
 
     def save(self) -> dict[str, Any]:
         scored = [(e.version, e.score) for e in self.results]
@@ -479,7 +477,8 @@ def host(
 ) -> list[Driver]:
     """The drivers of one process (`pabal.config.processes`), in the order they step: a learner
     beside the parameter owner computes on the owner's model, and the owner's checkpoints keep
-    the state of every role beside it."""
+    the state of every role beside it. The transport refuses what the run cannot send."""
+    transport.scope = builder.scope(cfg)
     drivers: list[Driver] = []
     owner: OwnerDriver | None = None
     for role, index in procs:

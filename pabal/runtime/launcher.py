@@ -16,7 +16,7 @@ from pathlib import Path
 import zenoh
 
 from pabal.config import ConfigError, TrainConfig, placement, processes
-from pabal.messages import FINISH, STOP, Control, Heartbeat
+from pabal.messages import FINISH, STOP, Control, Heartbeat, Scope
 from pabal.progress import TrainingProgress
 from pabal.rundir import RunDir
 from pabal.runtime.liveness import Liveness
@@ -118,6 +118,7 @@ class Launcher:
             self.run_dir.event("cannot_run", reason=message)
             print(f"pabal-launch: error: {message}")
             return EXIT_FAILED
+        transport.scope = Scope.of(self.cfg)
         control: Subscription[Control] = transport.subscribe(Channel.CONTROL)
         self._heartbeats: Subscription[Heartbeat] = transport.subscribe_key(
             keys.all_heartbeats(self.cfg.run.name), Channel.HEARTBEAT

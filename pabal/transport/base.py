@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, Protocol, TypeVar
 
+from pabal.messages import Scope
 from pabal.transport.channels import Channel
 
 __all__ = ["Channel", "Subscription", "Transport"]
@@ -27,6 +28,11 @@ class Subscription(Protocol[M]):
 
 class Transport(Protocol):
     """Non-blocking message passing between roles."""
+
+    # What the run's processes can send: a received message outside it (`Scope`, each
+    # message's `fault`) is refused and counted as `rejected/<channel>` and
+    # `wire_error/meaning`, like one that does not decode. None: only the wire is checked.
+    scope: Scope | None
 
     def subscribe(self, channel: Channel, index: int | None = None) -> Subscription[Any]:
         """Start receiving `channel` (addressed to `index`, when given); every subscriber

@@ -6,8 +6,11 @@ The in-process and Zenoh transports, the key layout (`keys`), the wire's type re
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
+from functools import partial
+from typing import Any
 
 from pabal import messages
 from pabal.config import ROLES
@@ -44,6 +47,14 @@ class ChannelSpec:
     addressed: bool = False  # one key per receiving instance (buffer i, group g), not a broadcast
     keep_last: int | None = None  # only the newest n matter: older ones are superseded
     droppable: bool = False  # may be dropped under congestion; otherwise publishers block
+    # What a message may mean, where the message type's own `fault` is not all of it.
+    meaning: Callable[[Any, messages.Scope], str | None] | None = None
+
+    def fault(self, message: Any, scope: messages.Scope) -> str | None:
+        """Why no process of the run could have sent `message` (or, on a request channel, its
+        reply) on this channel; None if one could."""
+        check = self.meaning or type(message).fault
+        return check(message, scope)
 
 
 CHANNELS: dict[Channel, ChannelSpec] = {
@@ -75,6 +86,7 @@ CHANNELS: dict[Channel, ChannelSpec] = {
         messages.WeightsMessage,
         keep_last=1,
         droppable=True,
+        meaning=partial(messages.WeightsMessage.fault, groups=("policy",)),
     ),
     Channel.EPISODES: ChannelSpec(("actor",), ("launcher", "monitor"), messages.EpisodeMessage),
     Channel.EVAL: ChannelSpec(("evaluator",), ("launcher", "monitor"), messages.EvalMessage),

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from pabal.messages import Scope
 from pabal.transport.base import Channel
 from pabal.transport.channels import KEEP_LAST
 from pabal.transport.inproc import InProcSubscription, InProcTransport
@@ -38,8 +39,17 @@ class HostedTransport:
 
     def __init__(self, remote: ZenohTransport) -> None:
         self.remote = remote
-        self.local = InProcTransport()
+        self.local = InProcTransport(scope=remote.scope)
         self.run = remote.run
+
+    @property
+    def scope(self) -> Scope | None:
+        """What the run can send, checked on both sides."""
+        return self.remote.scope
+
+    @scope.setter
+    def scope(self, scope: Scope | None) -> None:
+        self.remote.scope = self.local.scope = scope
 
     def subscribe(self, channel: Channel, index: int | None = None) -> HostedSubscription:
         return HostedSubscription(

@@ -5,10 +5,11 @@ Zenoh's threads, so they only copy the payload into a bounded deque; decoding, v
 the roles' work happen in the role's own thread, in `drain` and `pump`.
 
 Every payload that reaches a subscription is accounted for: delivered, `rejected/<channel>`
-(with `wire_error/<reason>`) when it does not decode or its sequence number is one no sender
-could have sent (`pabal.transport.sequences`), `superseded/<channel>` when newer weights replace
-it, or `dropped/<channel>` when the queue's byte bound pushes it out undecoded. Messages lost
-before they arrive show as `gaps/<channel>`.
+(with `wire_error/<reason>`) when it does not decode, means what no process of the run could
+send (`scope`, `pabal.messages.Scope`) or its sequence number is one no sender could have sent
+(`pabal.transport.sequences`), `superseded/<channel>` when newer weights replace it, or
+`dropped/<channel>` when the queue's byte bound pushes it out undecoded. Messages lost before
+they arrive show as `gaps/<channel>`.
 """
 
 from __future__ import annotations
@@ -26,11 +27,12 @@ from typing import Any
 import zenoh
 
 from pabal.config import TlsConfig
+from pabal.messages import Scope
 from pabal.transport import keys
 from pabal.transport.base import Channel
 from pabal.transport.channels import CHANNELS, DROPPABLE, KEEP_LAST
 from pabal.transport.sequences import SequenceTracker, Verdict
-from pabal.wire import WireError, decode, encode
+from pabal.wire import WireError, check_meaning, count_rejected, decode, encode
 
 REQUEST_TIMEOUT_S = 2.0
 # Inbound queues are bounded in bytes, not messages: room for a message of the wire's largest
@@ -81,11 +83,6 @@ def session_config(
     return conf
 
 
-def _count_rejected(counts: Counter[str], channel: Channel, error: WireError) -> None:
-    counts[f"rejected/{channel.value}"] += 1
-    counts[f"wire_error/{error.reason}"] += 1
-
-
 class ZenohSubscription:
     """Received payloads, bounded in bytes; decoded and validated only when drained."""
 
@@ -96,9 +93,11 @@ class ZenohSubscription:
         max_bytes: int,
         counts: Counter[str],
         activity: threading.Event,
+        scope: Callable[[], Scope | None] = lambda: None,
     ) -> None:
         self.channel = channel
         self.activity = activity
+        self._scope = scope  # the transport's, read when draining
         self.expected = CHANNELS[channel].message
         self.run = run
         self.max_bytes = max_bytes
@@ -140,9 +139,10 @@ class ZenohSubscription:
             key, data = popped
             try:
                 envelope = decode(data, self.expected, self.run)
+                check_meaning(self.channel, envelope.body, self._scope())
                 self._track(key, envelope.sender, envelope.seq)
             except WireError as exc:
-                _count_rejected(self._counts, self.channel, exc)
+                count_rejected(self._counts, self.channel, exc)
                 continue
             out.append(envelope.body)
         if self._keep is not None and len(out) > self._keep:
@@ -170,8 +170,12 @@ class ZenohTransport:
         queue_bytes: int = QUEUE_BYTES,
         request_timeout_s: float = REQUEST_TIMEOUT_S,
         remote_only: bool = False,
+        scope: Scope | None = None,
     ) -> None:
         self.session = zenoh.open(config)
+        # What the run can send; messages outside it are refused when drained. Set once the
+        # process knows it (`pabal.runtime.drivers.host`); None checks only the wire format.
+        self.scope = scope
         # Set where the process's own roles talk by reference (`HostedTransport`): this session
         # then neither hears its own messages nor counts its own subscribers as wanting them.
         self._locality = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
@@ -198,7 +202,9 @@ class ZenohTransport:
 
     def subscribe_key(self, key_expr: str, channel: Channel) -> ZenohSubscription:
         """Subscribe to any key expression (e.g. every heartbeat) carrying `channel`'s type."""
-        sub = ZenohSubscription(channel, self.run, self.queue_bytes, self._counts, self.activity)
+        sub = ZenohSubscription(
+            channel, self.run, self.queue_bytes, self._counts, self.activity, lambda: self.scope
+        )
         declared = self.session.declare_subscriber(
             key_expr, sub.on_sample, allowed_origin=self._locality
         )
@@ -278,8 +284,9 @@ class ZenohTransport:
         try:
             data = query.payload.to_bytes() if query.payload is not None else b""
             request = decode(data, CHANNELS[channel].message, self.run).body
+            check_meaning(channel, request, self.scope)
         except WireError as exc:
-            _count_rejected(self._counts, channel, exc)
+            count_rejected(self._counts, channel, exc)
             query.reply_err(b"bad request")
             return
         reply = handler(request)
@@ -306,9 +313,11 @@ class ZenohTransport:
                     continue
                 try:
                     expected = CHANNELS[channel].reply
-                    return decode(reply.ok.payload.to_bytes(), expected, self.run).body
+                    body = decode(reply.ok.payload.to_bytes(), expected, self.run).body
+                    check_meaning(channel, body, self.scope)
+                    return body
                 except WireError as exc:
-                    _count_rejected(self._counts, channel, exc)
+                    count_rejected(self._counts, channel, exc)
         except zenoh.ZError:
             self._counts[f"send_failed/{channel.value}"] += 1
         return None

@@ -13,7 +13,7 @@ from pabal.algo.dsac import DSACModel, DSACOptimizer
 from pabal.config import AlgoConfig
 from pabal.messages import Gradients, WeightsMessage
 from pabal.roles import parameter_owner
-from pabal.roles.parameter_owner import MAX_ABS_GRADIENT, ParameterOwnerRole
+from pabal.roles.parameter_owner import ParameterOwnerRole
 from pabal.roles.rounds import RoundPlan
 from pabal.transport.base import Channel
 from pabal.transport.inproc import InProcTransport
@@ -82,18 +82,11 @@ def test_a_gradient_of_a_former_owner_life_is_dropped():
 @pytest.mark.parametrize(
     "change",
     [
-        lambda g: {"critic": g.critic[:-1]},  # wrong size
-        lambda g: {"critic": np.where(np.arange(g.critic.size) == 0, np.nan, g.critic)},
-        lambda g: {"policy": np.full_like(g.policy, 10 * MAX_ABS_GRADIENT)},
-        lambda g: {"log_alpha": None},  # policy without alpha
         lambda g: {"version": 5},  # from the future of this life
-        lambda g: {"version": -1},
-        lambda g: {"samples": 0},
-        lambda g: {"learner": 3},  # only learners 0-2 exist
         lambda g: {"round": 1},  # async: a gradient is for the version it was computed on
     ],
 )
-def test_malformed_gradients_are_rejected_and_counted(change):
+def test_gradients_the_owner_could_not_have_asked_for_are_rejected_and_counted(change):
     role, _ = owner()
     msg = gradient(role)
     assert not role.apply(dataclasses.replace(msg, **change(msg)))

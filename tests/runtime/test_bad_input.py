@@ -1,19 +1,16 @@
 """10,000 malformed messages on every key of a running cluster, and every one accounted for.
 
 Each payload is published with congestion control BLOCK, so neither Zenoh nor the router may
-drop it, and every process subscribed to its key must count it exactly once: as
-`rejected/<channel>` and `wire_error/<reason>` when it does not decode, or in its role's
-`rejected` when it decodes but does not fit (wrong shapes). Workers report their counters in
-heartbeats; the launcher, which sends none, in the line its transport prints on closing.
+drop it, and every process subscribed to its key must count it exactly once, as
+`rejected/<channel>` and `wire_error/<reason>`: when it does not decode, or decodes to what no
+process of the run could send (`wire_error/meaning`: wrong shapes, an unknown command).
+Workers report their counters in heartbeats; the launcher, which sends none, in the line its
+transport prints on closing.
 
 Well-formed envelopes also carry forged sequence numbers: replays and jumps of 2^40 and 2^62
 are refused (`wire_error/sequence`), never counted as losses, and a plausible jump counts
 exactly the messages it skips as `gaps/<channel>`. On channels whose publishers block, where
 genuine traffic loses nothing, every gap counter must be exactly that.
-
-One case is bounded rather than exact: a well-formed weight broadcast of the wrong shape. Only
-the newest broadcast of a drain reaches the role, so each is either rejected by the role or
-counted as `superseded/<channel>`, a counter it shares with superseded genuine broadcasts.
 """
 
 from __future__ import annotations
@@ -32,7 +29,9 @@ import pytest
 import torch
 import zenoh
 
+from pabal import builder
 from pabal.checkpoint import load_latest
+from pabal.config import load_config
 from pabal.messages import (
     SCHEMA_VERSION,
     BatchRequest,
@@ -42,15 +41,16 @@ from pabal.messages import (
     FlowMessage,
     Gradients,
     Heartbeat,
+    Scope,
     TransitionChunk,
     WeightsMessage,
 )
 from pabal.transport import keys
 from pabal.transport.base import Channel
-from pabal.transport.channels import CHANNELS, DROPPABLE, KEEP_LAST
+from pabal.transport.channels import CHANNELS, DROPPABLE
 from pabal.transport.sequences import SequenceTracker, Verdict
 from pabal.transport.zenoh_transport import session_config
-from pabal.wire import MAX_ARRAY_BYTES, WIRE_TYPES, WireError, decode, encode
+from pabal.wire import MAX_ARRAY_BYTES, WIRE_TYPES, WireError, check_meaning, decode, encode
 
 from .test_cluster import cluster_file, heartbeats, launch
 
@@ -77,8 +77,6 @@ QUERY_WINDOW = 16  # outstanding batch queries, well under the buffer's PENDING_
 COUNTED = ("rejected/", "wire_error/", "dropped/")
 # Channels whose publishers block: genuine traffic leaves no gap in their sequences.
 LOSSLESS_GAPS = tuple(f"gaps/{c.value}" for c in Channel if c not in DROPPABLE)
-# Roles whose `rejected` counts every misfit they receive (they have no keep-last channel).
-ROLE_EXACT = {("buffer", 0), ("owner", 0)}
 
 # Who hears each key in cluster_file's topology (one actor and buffer, two learners). The batch
 # key is queried, not published; the buffer answers.
@@ -123,7 +121,7 @@ EXAMPLES: dict[Channel, Any] = {
     Channel.CONTROL: Control("noop"),
 }
 # Well-formed messages whose shapes do not fit the receiving role. The weights look newer
-# than any owner's, so that a role tries (and fails) to load them.
+# than any owner's, so that a role would load them if they were delivered.
 MISFIT_WEIGHTS = WeightsMessage(2**62, 1, {"policy": np.ones(3, np.float32)})
 MISFITS: dict[Channel, list[Any]] = {
     Channel.TRANSITIONS: [chunk(2, obs_dim=99), chunk(2, rewards=3)],
@@ -215,13 +213,14 @@ def storm(rng: np.random.Generator, total: int) -> list[tuple[str, bytes]]:
 
 
 def reason(
-    payload: bytes, key: str, channel: Channel, sequences: SequenceTracker
+    payload: bytes, key: str, channel: Channel, sequences: SequenceTracker, scope: Scope
 ) -> tuple[str | None, int]:
     """Why a subscriber with `sequences` refuses `payload` on `key` (None when it delivers it),
     and the messages a gap in its sequence number says were lost. Queries (the batch key) are
     answered, not sequenced."""
     try:
         envelope = decode(payload, CHANNELS[channel].message, RUN)
+        check_meaning(channel, envelope.body, scope)
     except WireError as exc:
         return exc.reason, 0
     if key == BATCH_KEY:
@@ -230,35 +229,24 @@ def reason(
     return (None, missing) if verdict in (Verdict.NEXT, Verdict.GAP) else ("sequence", 0)
 
 
-Bounded = Counter[tuple[Proc, Channel]]
-
-
-def account(plan: list[tuple[str, bytes]]) -> tuple[dict[Proc, Counter[str]], Bounded]:
-    """What each process must count: exactly, and misfit weights by process and channel."""
+def account(plan: list[tuple[str, bytes]], scope: Scope) -> dict[Proc, Counter[str]]:
+    """What each process must count."""
     exact: dict[Proc, Counter[str]] = {p: Counter() for p in [*WORKERS, LAUNCHER]}
-    bounded: Bounded = Counter()
     sequences = {p: SequenceTracker() for p in exact}
     for key, payload in plan:
         channel, procs = HEARD_BY[key]
         for proc in procs:
-            why, lost = reason(payload, key, channel, sequences[proc])
+            why, lost = reason(payload, key, channel, sequences[proc], scope)
             if lost and channel not in DROPPABLE:
                 exact[proc][f"gaps/{channel.value}"] += lost
             if why is not None:
                 exact[proc].update([f"rejected/{channel.value}", f"wire_error/{why}"])
-            elif channel in KEEP_LAST:
-                bounded[(proc, channel)] += 1
-            elif channel in MISFITS:
-                exact[proc]["rejected"] += 1
-    return exact, bounded
+    return exact
 
 
-def tally(counters: dict[str, float], role_rejected: bool) -> Counter[str]:
+def tally(counters: dict[str, float]) -> Counter[str]:
     """The counters `account` predicts, as a process reports them."""
-    out = Counter({k: int(v) for k, v in counters.items() if exactly_counted(k) and v})
-    if role_rejected and counters.get("rejected"):
-        out["rejected"] = int(counters["rejected"])
-    return out
+    return Counter({k: int(v) for k, v in counters.items() if exactly_counted(k) and v})
 
 
 def exactly_counted(name: str) -> bool:
@@ -293,9 +281,7 @@ def publish(session: zenoh.Session, plan: list[tuple[str, bytes]]) -> None:
 
 
 def counted_as_expected(beats: dict, exact: dict[Proc, Counter[str]]) -> bool:
-    return all(
-        p in beats and tally(beats[p].counters, p in ROLE_EXACT) == exact[p] for p in WORKERS
-    )
+    return all(p in beats and tally(beats[p].counters) == exact[p] for p in WORKERS)
 
 
 def launcher_counts(out: str) -> Counter[str]:
@@ -317,7 +303,8 @@ def training(beats: dict) -> bool:
 def test_malformed_message_storm_is_counted_exactly(tmp_path):
     path, endpoint = cluster_file(tmp_path, updates=100_000, topology={"learners": 2})
     plan = storm(np.random.default_rng(0), TOTAL)
-    exact, bounded = account(plan)
+    exact = account(plan, builder.scope(load_config(path)))
+    assert all(exact[p]["wire_error/meaning"] for p in WORKERS if p != ("learner", 0)), exact
     proc = launch(path)
     session = zenoh.open(session_config("client", connect=[endpoint]))
     try:
@@ -326,7 +313,7 @@ def test_malformed_message_storm_is_counted_exactly(tmp_path):
         while time.monotonic() < deadline and not training(before):
             before = heartbeats(endpoint, 1.5)
         assert training(before), before
-        assert all(not tally(hb.counters, True) for hb in before.values()), before
+        assert all(not tally(hb.counters) for hb in before.values()), before
         started = time.monotonic()
         publish(session, plan)
         published_s = time.monotonic() - started
@@ -338,13 +325,10 @@ def test_malformed_message_storm_is_counted_exactly(tmp_path):
         assert set(after) == set(before), "every process still reports"
         assert all(hb.pid == before[k].pid and hb.restarts == 0 for k, hb in after.items())
         for p in WORKERS:
-            assert tally(after[p].counters, p in ROLE_EXACT) == exact[p], p
+            assert tally(after[p].counters) == exact[p], p
+            assert not after[p].counters.get("rejected"), p  # nothing misfit reached a role
             gaps = {k: v for k, v in after[p].counters.items() if k.startswith("gaps/")}
             assert all(v < 2**20 for v in gaps.values()), (p, gaps)  # no forged jump counted
-        for (p, channel), n in bounded.items():  # rejected by the role or superseded
-            c = after[p].counters
-            superseded = c.get(f"superseded/{channel.value}", 0)
-            assert c["rejected"] <= n <= c["rejected"] + superseded, (p, n, c)
         mark = updates(after)
         while updates(after) <= mark and time.monotonic() < deadline + 30:
             after = heartbeats(endpoint, 1.5)

@@ -6,8 +6,10 @@ from __future__ import annotations
 import pytest
 
 from pabal import builder
+from pabal.messages import FlowMessage
 from pabal.runtime import drivers
 from pabal.runtime.drivers import ActorDriver, BufferDriver
+from pabal.transport.base import Channel
 from pabal.transport.inproc import InProcTransport
 
 
@@ -46,6 +48,25 @@ def test_an_actor_waits_for_a_buffer_then_spends_its_credit_and_waits_again(tiny
     assert actor.role.pending == 0  # the last 2 of the 10 went as a short chunk when it paused
     assert actor.role.sent_to == [10]
     assert steps_until_paused(actor) == 5
+
+
+@pytest.mark.parametrize("forged", [FlowMessage(999, 10**9), FlowMessage(-1, 10**9)])
+def test_a_flow_message_for_a_buffer_that_does_not_exist_is_refused(tiny, forged):
+    """Buffer 999 crashed every actor (an IndexError on its credit), buffer -1 had them send
+    every transition to transitions/-1, which nobody reads: both are refused and counted, and
+    the actor goes on sending to the buffer there is."""
+    cfg = flow_config(tiny)
+    transport = InProcTransport(scope=builder.scope(cfg))
+    actor, buffer = ActorDriver(cfg, 0, transport), BufferDriver(cfg, 0, transport)
+    buffer.step()
+    for _ in range(20):
+        transport.publish(Channel.FLOW, forged)
+    for _ in range(40):
+        actor.step()
+        buffer.step()
+    assert transport.counters() == {"rejected/flow": 20, "wire_error/meaning": 20}
+    assert list(actor._granted) == [0]
+    assert buffer.role.replay.inserted == actor.role.sent_to[0] > 0
 
 
 def test_actors_share_a_buffers_credit(tiny, monkeypatch):
