@@ -1,7 +1,8 @@
 """In-process transport: bounded deques and direct calls, for single-process mode and tests.
 
 Messages pass by reference, never encoded, but their meaning is checked as the Zenoh
-transport's are (`scope`): a role's bug is refused and counted, not acted on.
+transport's are (`scope`), as they arrive: a role's bug is refused and counted, not queued,
+so on a keep-last channel it never pushes out the message before it.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ M = TypeVar("M")
 
 
 class InProcSubscription(Generic[M]):
-    """A bounded queue; when full, the oldest message is dropped and counted."""
+    """A bounded queue of what means what the run can send; when full, the oldest message is
+    dropped and counted."""
 
     def __init__(
         self,
@@ -34,17 +36,15 @@ class InProcSubscription(Generic[M]):
         self._scope = scope
 
     def put(self, message: M) -> None:
+        if not _meaningful(self.channel, message, self._scope(), self._counts):
+            return
         if len(self.queue) == self.queue.maxlen and self.channel not in KEEP_LAST:
             self._counts[f"dropped/{self.channel.value}"] += 1
         self.queue.append(message)
 
     def drain(self, limit: int | None = None) -> list[M]:
-        out: list[M] = []
-        while self.queue and (limit is None or len(out) < limit):
-            message = self.queue.popleft()
-            if _meaningful(self.channel, message, self._scope(), self._counts):
-                out.append(message)
-        return out
+        n = len(self.queue) if limit is None else min(limit, len(self.queue))
+        return [self.queue.popleft() for _ in range(n)]
 
 
 class InProcTransport:
