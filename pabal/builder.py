@@ -16,7 +16,7 @@ import torch
 
 from pabal.algo.dsac import DSACModel, DSACOptimizer
 from pabal.algo.networks import TanhGaussianPolicy
-from pabal.config import ConfigError, EnvConfig, TrainConfig, batch_shares
+from pabal.config import ConfigError, EnvConfig, TrainConfig, batch_shares, buffer_min_fill
 from pabal.messages import Scope, Shapes
 from pabal.replay import ReplayBuffer
 from pabal.roles.actor import ActorRole, Demonstrator
@@ -181,9 +181,7 @@ def build_buffer(
     b = cfg.buffer
     replay = ReplayBuffer(max(b.capacity // num_buffers, 1), obs_dim, low.size)
     limiter = SampleToInsertRatio(
-        b.samples_per_insert,
-        max(b.min_fill // num_buffers, 1),
-        shard_tolerance(cfg, num_buffers, num_actors),
+        b.samples_per_insert, buffer_min_fill(cfg), shard_tolerance(cfg, num_buffers, num_actors)
     )
     return BufferRole(index, replay, limiter, transport, seed=cfg.run.seed + 2000 * (index + 1))
 

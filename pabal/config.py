@@ -328,6 +328,13 @@ class ClusterConfig(Strict):
     fork_workers: bool = True
     startup_timeout_s: float = Field(default=120.0, gt=0)
     shutdown_timeout_s: float = Field(default=30.0, gt=0)
+    # A run whose env steps, buffer inserts, gradients or updates stop advancing this long while
+    # every process heartbeats is stalled (`pabal.runtime.liveness.Progress`): the launcher
+    # records where it likely stopped, pabal-monitor shows it in red, and then, by `on_stall`,
+    # the launcher only warns, or also restarts the processes of the roles on either side of
+    # that place (as crashed ones are: with the backoff, within max_restarts).
+    stall_timeout_s: float = Field(default=20.0, ge=2.0)
+    on_stall: Literal["warn", "restart"] = "warn"
 
     @model_validator(mode="after")
     def _endpoints_parse(self) -> ClusterConfig:
@@ -418,6 +425,11 @@ def batch_shares(batch_size: int, learners: int) -> list[int]:
     most one and sum to batch_size)."""
     base, extra = divmod(batch_size, learners)
     return [base + (1 if i < extra else 0) for i in range(learners)]
+
+
+def buffer_min_fill(cfg: TrainConfig) -> int:
+    """What each buffer holds before learners sample it: its share of buffer.min_fill."""
+    return max(cfg.buffer.min_fill // cfg.topology.buffers, 1)
 
 
 def role_counts(cfg: TrainConfig) -> dict[str, int]:

@@ -29,6 +29,9 @@ EVENT_LINES: dict[str, str] = {
     "exited": "{process} exited with {code}; restart in {restart_in_s:.1f}s",
     "restarted": "{process} restarted ({restarts})",
     "hung": "{process} sent no heartbeat for {silent_s:.1f}s; killed",
+    "stalled": "stalled: {what} stopped advancing {stalled_s:.0f}s ago while every process "
+    "heartbeats; likely {where}; {action}",
+    "stall_over": "{what} advancing again",
     "fork_server_exited": "the fork server (pid {pid}) exited; workers start as new interpreters",
     "budget_reached": "budget reached at updates={updates}",
     "interrupted": "interrupted: writing a final checkpoint",

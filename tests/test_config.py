@@ -67,6 +67,8 @@ BAD = [
     ("env: [1, 2]\n", "env"),
     ("- a\n- b\n", "expected a mapping"),
     ("algo: {gamma: 0.9\n", "invalid YAML"),
+    ("cluster:\n  stall_timeout_s: 1\n", "cluster.stall_timeout_s"),
+    ("cluster:\n  on_stall: reboot\n", "cluster.on_stall"),
 ]
 
 

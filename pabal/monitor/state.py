@@ -14,8 +14,9 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, NamedTuple
 
 from pabal import metrics
-from pabal.config import ROLES, ClusterConfig, TrainConfig, placement
+from pabal.config import ROLES, ClusterConfig, TrainConfig, buffer_min_fill, placement
 from pabal.messages import EpisodeMessage, EvalMessage, Heartbeat
+from pabal.runtime.liveness import Progress, Stall
 from pabal.runtime.telemetry import HEARTBEAT_INTERVAL_S
 from pabal.transport.channels import KEEP_LAST
 
@@ -61,11 +62,14 @@ class Thresholds:
     # How long to wait for a first heartbeat before calling a process missing (default
     # late_s; `--once` with a shorter `--wait` settles when the wait ends).
     grace_s: float | None = None
+    # Work that does not advance this long while every process heartbeats is a stall.
+    stall_s: float = ClusterConfig.model_fields["stall_timeout_s"].default
 
     @classmethod
     def from_config(cls, cluster: ClusterConfig) -> Thresholds:
         dead_s = cluster.heartbeat_timeout_s
-        return cls(min(LATE_AFTER_S, dead_s / 2), dead_s, cluster.startup_timeout_s)
+        late_s = min(LATE_AFTER_S, dead_s / 2)
+        return cls(late_s, dead_s, cluster.startup_timeout_s, stall_s=cluster.stall_timeout_s)
 
     @property
     def first_beat_s(self) -> float:
@@ -82,7 +86,7 @@ class Limits:
 
     @classmethod
     def from_config(cls, cfg: TrainConfig) -> Limits:
-        per_buffer = max(cfg.buffer.min_fill // cfg.topology.buffers, 1)
+        per_buffer = buffer_min_fill(cfg)
         # sync learners are a version behind between rounds by design; a missing share shows
         # as the owner's partial_rounds instead
         stale = cfg.owner.max_staleness if cfg.owner.combine == "async" else None
@@ -199,6 +203,8 @@ class Snapshot:
     last_heard_s: float | None  # since any heartbeat of the run
     thresholds: Thresholds
     link: Link = Link()
+    stall: Stall | None = None  # work that stopped while every process heartbeats
+    stalled_s: float | None = None  # since it stopped
 
     @property
     def seen(self) -> bool:
@@ -206,7 +212,8 @@ class Snapshot:
 
     @property
     def healthy(self) -> bool:
-        return self.seen and all(p.state == "alive" for p in self.processes)
+        alive = all(p.state == "alive" for p in self.processes)
+        return self.seen and alive and self.stall is None
 
     @property
     def status(self) -> str:
@@ -410,9 +417,13 @@ class Tracker:
         self._episodes: deque[EpisodeMessage] = deque(maxlen=EPISODE_WINDOW)
         self._episode_count = 0
         self._last_heard: float | None = None
+        self._progress = Progress(
+            thresholds.stall_s, thresholds.dead_s, self.expected, limits.min_fill
+        )
 
     def observe(self, hb: Heartbeat, at: float) -> None:
         self._records.setdefault((hb.role, hb.index), _Record()).add(hb, at)
+        self._progress.observe([hb], at)
         self._last_heard = at
 
     def observe_eval(self, ev: EvalMessage, at: float | None) -> None:
@@ -431,6 +442,8 @@ class Tracker:
         owner = self._owner(now)
         keys = sorted(set(self.expected) | set(self._records), key=_order)
         views = tuple(self._view(k, now, watched, owner) for k in keys)
+        self._progress.observe([], now)  # processes gone silent since
+        stall = self._progress.stall(now)
         return Snapshot(
             run=self.run,
             watched_s=watched,
@@ -441,6 +454,8 @@ class Tracker:
             last_heard_s=None if self._last_heard is None else now - self._last_heard,
             thresholds=self.thresholds,
             link=link,
+            stall=stall,
+            stalled_s=None if stall is None else now - stall.since,
         )
 
     def _owner(self, now: float) -> OwnerClock | None:

@@ -28,6 +28,7 @@ from pabal.monitor.state import (
     Snapshot,
     no_cluster_message,
 )
+from pabal.runtime.liveness import Stall
 
 WIDE = 110
 STATE_STYLE = {
@@ -295,6 +296,15 @@ def header(snap: Snapshot, width: int, ascii_only: bool = False) -> list[Text]:
     return [title, status]
 
 
+def stall_line(stall: Stall, stalled_s: float) -> Text:
+    """Work that stopped while every process heartbeats, and where to look."""
+    return Text(
+        f"stalled: {stall.what} stopped advancing {duration(stalled_s)} ago while every "
+        f"process heartbeats; likely {stall.where}",
+        style="bold red",
+    )
+
+
 def render(
     snap: Snapshot,
     width: int,
@@ -320,6 +330,8 @@ def render(
                 style="bold red",
             )
         )
+    if snap.stall is not None and snap.stalled_s is not None:
+        parts.append(stall_line(snap.stall, snap.stalled_s))
     parts.append(process_table(snap, width, limits, ascii_only))
     if width < WIDE:
         parts.append(Text(RATE_LEGEND[:width], style="dim"))

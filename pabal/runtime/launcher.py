@@ -15,11 +15,11 @@ from pathlib import Path
 
 import zenoh
 
-from pabal.config import ConfigError, TrainConfig, placement, processes
+from pabal.config import ConfigError, TrainConfig, buffer_min_fill, placement, processes
 from pabal.messages import FINISH, STOP, Control, Heartbeat, Scope
 from pabal.progress import TrainingProgress
 from pabal.rundir import RunDir
-from pabal.runtime.liveness import Liveness
+from pabal.runtime.liveness import Liveness, Progress, Stall
 from pabal.runtime.recorder import Recorder
 from pabal.runtime.signals import StopRequest
 from pabal.runtime.supervisor import CannotRun, Supervisor, python_module
@@ -92,6 +92,10 @@ class Launcher:
         self.leader = node == cfg.cluster.leader
         c = cfg.cluster
         self.supervisor = Supervisor(c.max_restarts, c.restart_backoff_s, c.fork_workers)
+        everyone = [proc for procs in placement(cfg).values() for proc in procs]
+        min_fill = buffer_min_fill(cfg)
+        self.watch = Progress(c.stall_timeout_s, c.heartbeat_timeout_s, everyone, min_fill)
+        self._stall: Stall | None = None  # the one reported last, until it is over
         self._stop: StopRequest | None = None
         self._budget_reached = False
 
@@ -149,6 +153,8 @@ class Launcher:
             beats = self._heartbeats.drain()
             now = time.monotonic()
             self._liveness.observe(beats, now)
+            self.watch.observe(beats, now)
+            self._watch_progress(now)
             try:
                 events = self.supervisor.kill_hung(partial(self._liveness.silent_for, now=now))
                 for event in [*events, *self.supervisor.poll()]:
@@ -173,6 +179,26 @@ class Launcher:
                     return EXIT_OK
             time.sleep(POLL_S)
         return EXIT_INTERRUPTED if self.interrupted else EXIT_OK
+
+    def _watch_progress(self, now: float) -> None:
+        """Record a stall once (and act on it, by `cluster.on_stall`), and its end; a stall
+        that comes back after its processes were restarted is another."""
+        stall = self.watch.stall(now)
+        if stall is not None and (self._stall is None or stall.since > self._stall.since):
+            action = "warning only"
+            if self.cfg.cluster.on_stall == "restart":
+                names = self.supervisor.restart(stall.roles)
+                action = (
+                    f"restarting {', '.join(names)}" if names else "none of them runs on this node"
+                )
+            stalled_s = now - stall.since
+            self.run_dir.event(
+                "stalled", what=stall.what, where=stall.where, stalled_s=stalled_s, action=action
+            )
+            self._stall = stall
+        elif self._stall is not None and self.watch.resumed(self._stall):
+            self.run_dir.event("stall_over", what=self._stall.what)
+            self._stall = None
 
     @property
     def interrupted(self) -> bool:

@@ -14,7 +14,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -170,6 +170,17 @@ class Supervisor:
                 _signal(child, signal.SIGKILL)
                 events.append(Event("hung", {"process": child.name, "silent_s": silent}))
         return events
+
+    def restart(self, roles: Collection[str]) -> list[str]:
+        """Stop (SIGTERM) every running worker whose process is led by one of `roles`; `poll`
+        restarts each like a crashed one. The names of those stopped."""
+        if self.stopping:
+            return []
+        led = [c for c in self.children if c.worker and c.name.partition(":")[0] in roles]
+        running = [c for c in led if c.proc is not None and c.proc.poll() is None]
+        for child in running:
+            _signal(child, signal.SIGTERM)
+        return [c.name for c in running]
 
     def alive(self) -> dict[str, bool]:
         return {c.name: c.proc is not None and c.proc.poll() is None for c in self.children}

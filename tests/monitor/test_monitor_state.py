@@ -324,3 +324,29 @@ def test_an_ascii_console_gets_ascii_bars_and_cuts():
     out.flush()
     text = raw.getvalue().decode("ascii")
     assert "trend " in text and "owner:0" in text
+
+
+def test_work_that_stops_while_every_process_heartbeats_is_a_stall_in_red():
+    """Actors step on, buffers take nothing: the line names what stopped and where."""
+    expected = {(r, 0): "n" for r in ("owner", "buffer", "learner", "actor")}
+    thresholds = Thresholds(2.5, 5.0, 120.0, stall_s=10.0)
+    t = Tracker("run-1", 0.0, expected, thresholds, Limits(min_fill=50))
+    for s in range(21):
+        work = float(min(s, 4))  # everything but the actors' env steps stops at 4 s
+        fill = {"buffer_fill": 100.0, "buffer_capacity": 1000.0}
+        t.observe(beat("actor", uptime=s, env_steps=100.0 * s), at=s)
+        t.observe(beat("buffer", uptime=s, inserted=work, **fill), at=s)
+        t.observe(beat("learner", uptime=s, updates=work), at=s)
+        t.observe(beat("owner", uptime=s, updates=work), at=s)
+    assert t.snapshot(13.9).stall is None
+    snap = t.snapshot(20.0)
+    assert snap.stall is not None and snap.stall.where == "actors step, buffers receive nothing"
+    assert not snap.healthy and snap.status == "unhealthy"
+    stall = next(line for line in frame(snap, 200) if line.startswith("stalled"))
+    assert stall == (
+        "stalled: inserts, gradients, updates stopped advancing 16s ago while every process "
+        "heartbeats; likely actors step, buffers receive nothing"
+    )
+    data = snap.to_dict()
+    assert data["stall"]["stopped"] == ["inserts", "gradients", "updates"]
+    assert data["stalled_s"] == 16.0
