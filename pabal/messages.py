@@ -34,6 +34,11 @@ VERSION_HEADROOM = 1_000_000
 # may differ by this much, and none issues one from further in the future.
 CLOCK_SKEW_S = 3600.0
 HEARTBEAT_STATES = ("starting", "running", "stopping", "stopped")
+# A heartbeat's counters are counts (whole, from 0, exact in a float), but for these
+# measurements (a return, the learner's statistics, the owner's rates) and the versions.
+MEASUREMENTS = ("last_return", "learner/", "owner/")
+MAX_COUNT = 2**53
+VERSIONS = {"weight_version": -1, "updates": 0, "resumed_from": 0}  # and their least
 F32, U8 = np.dtype("<f4"), np.dtype("|u1")
 
 
@@ -128,6 +133,14 @@ def _gradient(a: np.ndarray, size: int, what: str) -> str | None:
         return wrong
     finite = np.isfinite(a).all() and np.abs(a).max() <= MAX_ABS_GRADIENT
     return None if finite else f"{what} is not finite or above {MAX_ABS_GRADIENT:g}"
+
+
+def _counter(name: str, value: float, scope: Scope) -> str | None:
+    if name.startswith(MEASUREMENTS):
+        return None
+    if name in VERSIONS:
+        return _within(value, VERSIONS[name], scope.max_version, name)
+    return _within(value, 0, MAX_COUNT, name)
 
 
 def _rows(a: np.ndarray) -> int:
@@ -392,7 +405,7 @@ class Heartbeat:
 
     def fault(self, scope: Scope) -> str | None:
         """Why no process of the run could have sent this: a role and index of the topology,
-        a state it reports, and versions (the owner's updates) it can reach."""
+        a state it reports, counts that are counts and versions it can reach."""
         role = _one_of(self.role, ROLES, "role")
         return role or _first(
             _index(self.index, scope.count(self.role), self.role),
@@ -400,8 +413,7 @@ class Heartbeat:
             _within(self.pid, 1, math.inf, "pid"),
             _within(self.uptime_s, 0, math.inf, "uptime_s"),
             _within(self.restarts, 0, math.inf, "restarts"),
-            _within(self.counters.get("updates", 0), 0, scope.max_version, "updates"),
-            _within(self.counters.get("weight_version", 0), -1, scope.max_version, "version"),
+            *(_counter(name, value, scope) for name, value in self.counters.items()),
         )
 
 

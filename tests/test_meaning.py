@@ -108,7 +108,11 @@ def real(scope: Scope) -> dict[Channel, list]:
         Channel.EPISODES: [EpisodeMessage(1, 50, -3.0, 50, "success"), EpisodeMessage(0, 1, 0, 1)],
         Channel.EVAL: [eval_message(), eval_message(score=-3.0, outcomes=())],
         Channel.FLOW: [FlowMessage(0, 0), FlowMessage(0, UNLIMITED_CREDIT)],
-        Channel.HEARTBEAT: [heartbeat(), heartbeat(role="owner", index=0, counters={"updates": 9})],
+        Channel.HEARTBEAT: [
+            heartbeat(),
+            heartbeat(role="owner", index=0, counters={"updates": 9, "owner/lr_policy": 1e-4}),
+            heartbeat(counters={"last_return": -1e6, "learner/q_mean": -3.0, "paused": 5.0}),
+        ],
         Channel.CONTROL: [Control("stop"), Control("finish")],
     }
 
@@ -187,6 +191,9 @@ def forged(scope: Scope) -> list[tuple[Channel, object]]:
         (Channel.HEARTBEAT, heartbeat(uptime_s=-1.0)),
         (Channel.HEARTBEAT, heartbeat(restarts=-1)),
         (Channel.HEARTBEAT, heartbeat(role="owner", index=0, counters={"updates": 1e12})),
+        (Channel.HEARTBEAT, heartbeat(counters={"env_steps": -1e300})),  # crashed the launcher
+        (Channel.HEARTBEAT, heartbeat(counters={"rejected/flow": 1e300})),
+        (Channel.HEARTBEAT, heartbeat(counters={"weight_version": -2.0})),
         (Channel.CONTROL, Control("noop")),
     ]
 
