@@ -38,7 +38,7 @@ HEARTBEAT_STATES = ("starting", "running", "stopping", "stopped")
 # measurements (a return, the learner's statistics, the owner's rates) and the versions.
 MEASUREMENTS = ("last_return", "learner/", "owner/")
 MAX_COUNT = 2**53
-VERSIONS = {"weight_version": -1, "updates": 0, "resumed_from": 0}  # and their least
+VERSIONS = {"weight_version": -1, "updates": 0, "resumed_from": 0}  # the least each may be
 F32, U8 = np.dtype("<f4"), np.dtype("|u1")
 
 
