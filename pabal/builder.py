@@ -16,7 +16,8 @@ import torch
 
 from pabal.algo.dsac import DSACModel, DSACOptimizer
 from pabal.algo.networks import TanhGaussianPolicy
-from pabal.config import ConfigError, EnvConfig, TrainConfig, batch_shares
+from pabal.config import ConfigError, EnvConfig, TrainConfig, batch_shares, buffer_min_fill
+from pabal.messages import Scope, Shapes
 from pabal.replay import ReplayBuffer
 from pabal.roles.actor import ActorRole, Demonstrator
 from pabal.roles.batches import BatchSource
@@ -100,6 +101,22 @@ def build_model(cfg: TrainConfig, env: gym.Env, device: torch.device) -> DSACMod
     return model.to(device) if device.type != "cpu" else model
 
 
+def scope(cfg: TrainConfig) -> Scope:
+    """What the run's processes can send, with the env's and the model's sizes."""
+    return Scope.of(cfg, model_shapes(cfg))
+
+
+def model_shapes(cfg: TrainConfig) -> Shapes:
+    """The env's dimensions and the model's weight groups, from a model built for the count
+    alone (with torch's random state left as it was)."""
+    env = make_env(cfg.env)
+    obs_dim, low, high = space_dims(env)
+    env.close()
+    with torch.random.fork_rng(devices=[]):
+        model = DSACModel(obs_dim, torch.from_numpy(low), torch.from_numpy(high), cfg.algo)
+    return Shapes(obs_dim, low.size, {g: model.flat[g].numel() for g in DSACModel.GROUPS})
+
+
 def build_policy(cfg: TrainConfig, env: gym.Env) -> TanhGaussianPolicy:
     """A CPU policy copy for an actor or the evaluator (weights arrive from the owner)."""
     obs_dim, low, high = space_dims(env)
@@ -167,9 +184,7 @@ def build_buffer(
     b = cfg.buffer
     replay = ReplayBuffer(max(b.capacity // num_buffers, 1), obs_dim, low.size)
     limiter = SampleToInsertRatio(
-        b.samples_per_insert,
-        max(b.min_fill // num_buffers, 1),
-        shard_tolerance(cfg, num_buffers, num_actors),
+        b.samples_per_insert, buffer_min_fill(cfg), shard_tolerance(cfg, num_buffers, num_actors)
     )
     return BufferRole(index, replay, limiter, transport, seed=cfg.run.seed + 2000 * (index + 1))
 
@@ -231,8 +246,6 @@ def build_reducing_learner(
         first_buffer=index,
         num_buffers=cfg.topology.buffers,
         batch_size=cfg.algo.batch_size,
-        obs_dim=model.policy.net[0].in_features,
-        act_dim=model.policy.act_dim,
     )
     return ReducingLearnerRole(
         index,

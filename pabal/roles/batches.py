@@ -12,7 +12,7 @@ from pabal.transport.base import Channel, Transport
 
 class BatchSource:
     """Asks buffer after buffer for batches of `batch_size`; refuses (and counts) any reply of
-    the wrong shape. The next request goes out before a batch is used, so its reply travels
+    another size. The next request goes out before a batch is used, so its reply travels
     while the learner computes."""
 
     def __init__(
@@ -22,13 +22,10 @@ class BatchSource:
         first_buffer: int,
         num_buffers: int,
         batch_size: int,
-        obs_dim: int,
-        act_dim: int,
     ) -> None:
         self.transport = transport
         self.num_buffers = num_buffers
         self.batch_size = batch_size
-        self.obs_dim, self.act_dim = obs_dim, act_dim
         self.rejected = 0
         self._next_buffer = first_buffer % num_buffers
         self._pending: Callable[[], BatchReply | None] | None = None
@@ -59,6 +56,5 @@ class BatchSource:
         return self.transport.request(Channel.BATCH, index, BatchRequest(self.batch_size))
 
     def _fits(self, batch: Batch[np.ndarray]) -> bool:
-        n = self.batch_size
-        shapes = [(n, self.obs_dim), (n, self.act_dim), (n,), (n, self.obs_dim), (n,)]
-        return all(x.shape == s for x, s in zip(batch, shapes, strict=True))
+        """The size asked for (the transport delivers only batches of the run's shapes)."""
+        return len(batch.reward) == self.batch_size

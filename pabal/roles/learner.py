@@ -53,8 +53,6 @@ class LearnerRole:
             first_buffer=index,
             num_buffers=num_buffers,
             batch_size=batch_size,
-            obs_dim=model.policy.net[0].in_features,
-            act_dim=model.policy.act_dim,
         )
         self.device = model.log_alpha.device
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
@@ -70,7 +68,6 @@ class LearnerRole:
         self.waiting = 0  # steps spent waiting for newer weights
         self.steps = 0
         self.starved = 0
-        self._rejected_weights = 0
         group = plan.group_of(index) if plan else 0
         self.spare = group is None  # sync: a learner beyond the plan's groups computes nothing
         subscribed = not (shares_model or self.spare)
@@ -86,11 +83,8 @@ class LearnerRole:
             return
         latest = received[-1]
         if (latest.incarnation, latest.version) > (self.model.incarnation, self.model.version):
-            groups = {g: wire_tensor(v) for g, v in latest.groups.items()}
-            try:
-                self.model.load_weights(groups, latest.version, latest.incarnation)
-            except (KeyError, ValueError):
-                self._rejected_weights += 1
+            groups = {g: wire_tensor(v) for g, v in latest.groups.items()}  # of the model's sizes
+            self.model.load_weights(groups, latest.version, latest.incarnation)
 
     def step(self) -> bool:
         """One batch -> one gradient message; False when no buffer had a batch to give."""
@@ -140,8 +134,8 @@ class LearnerRole:
 
     @property
     def rejected(self) -> int:
-        """Weights and batches refused as not fitting the model."""
-        return self._rejected_weights + self.batches.rejected
+        """Batches refused as not of the size asked for."""
+        return self.batches.rejected
 
     def _pace_expired(self) -> bool:
         """No newer weights for a while: the owner may have dropped our gradients, so go on
