@@ -19,7 +19,9 @@ inside the reduced vector itself.
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -43,8 +45,14 @@ FORM_WAIT_S = 1.0
 READY_FRESH_S = 1.0
 # Rounds in which no member had a batch (buffers filling) are this far apart.
 IDLE_ROUND_S = 0.02
-# The reduced vector ends with [samples, re-form], after the gradients.
+# The reduced vector ends with [samples, re-form], after the gradients of these groups.
 HEADER = 2
+REDUCED = ("critic", "mean_std", "policy", "log_alpha")
+
+
+def reduced_numel(model: DSACModel) -> int:
+    """The largest vector a round reduces: every group that has gradients, and the header."""
+    return sum(model.flat[g].numel() for g in REDUCED) + HEADER
 
 
 class GroupCoordinator:
@@ -133,6 +141,8 @@ class ReducingLearnerRole:
         self.last_stats: dict[str, float] = {}
         self.steps = self.waiting = self.starved = self.groups_formed = self.failed_rounds = 0
         self.collective_bytes = 0  # sent by this member: a ring all-reduce's 2 (n - 1) / n
+        # Seconds spent in each part of its rounds: where a round's time goes.
+        self.seconds = dict.fromkeys(("fetch", "compute", "reduce", "apply"), 0.0)
         self._seen: tuple[int, int] = (-1, -1)  # newest (incarnation, generation) heard of
         self._ready_sent = -float("inf")
         self._reform_requested = False  # learner 0 said so in the last reduced vector
@@ -211,7 +221,8 @@ class ReducingLearnerRole:
     # -- one round ---------------------------------------------------------------------------
 
     def _round(self) -> bool:
-        batch = self.batches.fetch()
+        with self._timed("fetch"):
+            batch = self.batches.fetch()
         if batch is None:
             self.starved += 1
         if self.coordinator is not None:
@@ -234,9 +245,11 @@ class ReducingLearnerRole:
 
     def _apply_own(self, batch: Batch[np.ndarray]) -> bool:
         """A group of one applies its own gradients as they are (single mode's update)."""
-        grads = compute_gradients(self.model, self._to_torch(batch), self.generator)
+        with self._timed("compute"):
+            grads = compute_gradients(self.model, self._to_torch(batch), self.generator)
         self.last_stats = {**self.last_stats, **grads.stats}
-        self.optimizer.apply(grads)
+        with self._timed("apply"):
+            self.optimizer.apply(grads)
         self.steps += 1
         return True
 
@@ -246,20 +259,32 @@ class ReducingLearnerRole:
         layout = self._layout()
         vector = torch.zeros(sum(n for _, n in layout) + HEADER, device=self.model.log_alpha.device)
         if batch is not None:
-            grads = compute_gradients(self.model, self._to_torch(batch), self.generator)
+            with self._timed("compute"):
+                grads = compute_gradients(self.model, self._to_torch(batch), self.generator)
             self.last_stats = {**self.last_stats, **grads.stats}
             self._pack(vector, layout, grads, grads.samples)
         vector[-1] = float(reform)
-        if not self.collective.all_reduce(vector):
+        with self._timed("reduce"):
+            reduced = self.collective.all_reduce(vector)
+        if not reduced:
             return None
         n = len(self.members)
         self.collective_bytes += vector.numel() * vector.element_size() * 2 * (n - 1) // n
         total, self._reform_requested = float(vector[-2]), bool(vector[-1] > 0)
         if total <= 0:
             return False
-        self.optimizer.apply(self._unpack(vector / total, layout, int(total)))
+        with self._timed("apply"):
+            self.optimizer.apply(self._unpack(vector / total, layout, int(total)))
         self.steps += 1
         return True
+
+    @contextlib.contextmanager
+    def _timed(self, part: str) -> Iterator[None]:
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[part] += time.perf_counter() - start
 
     def _layout(self) -> list[tuple[str, int]]:
         """The groups every member reduces this round, in order: the policy and temperature

@@ -18,7 +18,7 @@ from pabal.checkpoint import CheckpointError, NoCheckpoint, load_latest, save_ch
 from pabal.config import ConfigError, TrainConfig, group_size
 from pabal.messages import EvalMessage, FlowMessage
 from pabal.roles.evaluator import Evaluation
-from pabal.roles.reducing import GroupCoordinator
+from pabal.roles.reducing import GroupCoordinator, reduced_numel
 from pabal.runtime.clock import WALL_CLOCK, Clock
 from pabal.transport.base import Channel, Subscription, Transport
 from pabal.transport.collective import Collective, GlooCollective, SoloCollective, StoreHost
@@ -483,7 +483,9 @@ class ReducingLearnerDriver:
             env.close()
             optimizer = DSACOptimizer(model, total_updates=cfg.budget.updates)
         collective: Collective = (
-            GlooCollective(timeout_s, store) if cfg.topology.learners > 1 else SoloCollective()
+            GlooCollective(timeout_s, store, shared_numel=reduced_numel(model))
+            if cfg.topology.learners > 1
+            else SoloCollective()
         )
         self.role = builder.build_reducing_learner(
             cfg, index, model, optimizer, transport, collective, coordinator, clock
@@ -508,6 +510,7 @@ class ReducingLearnerDriver:
             "groups_formed": r.groups_formed,
             "failed_rounds": r.failed_rounds,
             "collective_bytes": r.collective_bytes,
+            **{f"{part}_s": seconds for part, seconds in r.seconds.items()},
         }
 
     def save(self) -> dict[str, Any]:

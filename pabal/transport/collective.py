@@ -14,8 +14,10 @@ the member sees False, leaves, and the group is formed anew (`GroupCoordinator`)
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import io
+import os
 import socket
 from typing import Any, Protocol
 
@@ -62,13 +64,24 @@ class SoloCollective:
 
 
 class GlooCollective:
-    """torch.distributed's gloo backend on loopback, one process group per formation."""
+    """torch.distributed's gloo backend on loopback, one process group per formation.
 
-    def __init__(self, timeout_s: float, store: dist.Store | None = None) -> None:
+    With `shared_numel`, sums of up to that many floats go through shared memory instead of
+    gloo's TCP ring: every member writes its vector into its slot of one mapped file, sums its
+    1/n of the slots into the result, and reads the whole result, with gloo only for the two
+    barriers between (which fail as any gloo operation does). On this machine that is about a
+    third of the ring's time for the 1.7 MB a DSAC round reduces (docs/scaling.md)."""
+
+    def __init__(
+        self, timeout_s: float, store: dist.Store | None = None, shared_numel: int = 0
+    ) -> None:
         self.timeout = datetime.timedelta(seconds=timeout_s)
         self._own_store = store  # the rendezvous host's own store (the owner's process)
         self._group: Any = None
         self.rank, self.size = 0, 0
+        self.shared_numel = shared_numel
+        self._slots: torch.Tensor | None = None  # (size + 1) x shared_numel: slots, result
+        self._flag = torch.zeros(1)
 
     def join(self, port: int, prefix: str, rank: int, size: int) -> bool:
         self.leave()
@@ -88,10 +101,48 @@ class GlooCollective:
             )
             return False
         self.rank, self.size = rank, size
+        if self.shared_numel:
+            return self._map_shared(f"{prefix}-{port}")
         return True
 
+    def _map_shared(self, name: str) -> bool:
+        """One file in /dev/shm per group, readable by this user only, unlinked as soon as
+        every member has mapped it (nothing is left behind, whoever dies when)."""
+        path = f"/dev/shm/pabal-{os.getuid()}-{name.replace('/', '-')}"
+        if self.rank == 0:
+            os.close(os.open(path, os.O_CREAT | os.O_RDWR, 0o600))
+        if not self._run(lambda g: g.allreduce([self._flag])):
+            return False
+        try:
+            numel = (self.size + 1) * self.shared_numel
+            flat = torch.from_file(path, shared=True, size=numel, dtype=torch.float32)
+        except RuntimeError as exc:
+            print(f"collective: no shared memory ({_short(exc)}): reducing over gloo", flush=True)
+            flat = None
+        failed = torch.tensor([float(flat is None)])  # all use it, or none does
+        mapped = self._run(lambda g: g.allreduce([failed]))
+        if self.rank == 0:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(path)
+        if mapped and flat is not None and failed.item() == 0:
+            self._slots = flat.view(self.size + 1, self.shared_numel)
+        return mapped
+
     def all_reduce(self, tensor: torch.Tensor) -> bool:
-        return self._run(lambda g: g.allreduce([tensor]))
+        n = tensor.numel()
+        if self._slots is None or n > self.shared_numel or tensor.device.type != "cpu":
+            return self._run(lambda g: g.allreduce([tensor]))
+        slots, result = self._slots[: self.size, :n], self._slots[self.size, :n]
+        slots[self.rank].copy_(tensor)
+        if not self._run(lambda g: g.allreduce([self._flag])):  # every slot written
+            return False
+        chunk = -(-n // self.size)
+        mine = slice(self.rank * chunk, min(n, (self.rank + 1) * chunk))
+        torch.sum(slots[:, mine], 0, out=result[mine])
+        if not self._run(lambda g: g.allreduce([self._flag])):  # every chunk summed
+            return False
+        tensor.copy_(result)
+        return True
 
     def broadcast_state(self, state: dict[str, Any] | None) -> dict[str, Any] | None:
         """torch.save bytes, length first: the state's layout need not be known in advance."""
@@ -113,6 +164,7 @@ class GlooCollective:
     def leave(self) -> None:
         """Drop the group; a pending operation has ended by then (it failed or timed out)."""
         self._group = None
+        self._slots = None
         self.rank, self.size = 0, 0
 
     def _run(self, start: Any) -> bool:
