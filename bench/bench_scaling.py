@@ -102,6 +102,25 @@ def bare_rate(batch: int, device: str, seconds: float = 5.0) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def _bare_worker(batch: int, device: str, seconds: float, out: Any) -> None:
+    out.append(bare_rate(batch, device, seconds))
+
+
+def concurrent_seconds(batch: int, device: str, k: int, seconds: float = 4.0) -> float:
+    """Seconds per update of the bare loop while k copies of it run at once, one process each:
+    what a learner's compute costs when k learners share the machine."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    out = ctx.Manager().list()
+    procs = [ctx.Process(target=_bare_worker, args=(batch, device, seconds, out)) for _ in range(k)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+    return sum(1 / r for r in out) / len(out)
+
+
 def _ring_member(rank: int, size: int, port: int, numels: list[int], out: Any) -> None:
     from pabal.transport.collective import GlooCollective
 
@@ -142,12 +161,21 @@ class Model:
         min(C / (n c(b/n) + w), 1 / (c(b/n) + r(n)))
     the CPU bound (every process's CPU per update must fit in the cores) and the round's
     critical path (a share's compute, then the ring). c(m): the bare loop's seconds per update
-    on m samples; w: CPU per update of everything but the learners' compute (measured on 1/1/1);
+    on m samples, alone for one learner and with as many copies as cores running at once for
+    more (cores that share a socket, or a host, slow each other down); w: CPU per update of
+    everything but the learners' compute (measured on 1/1/1);
     r(n) = 2 (n - 1) (alpha + S / (n beta)), the ring's 2 (n - 1) steps of S / n bytes, alpha
     and beta fitted to a two-member ring of two sizes."""
 
-    def __init__(self, compute: dict[int, float], ring: dict[int, float], numel: int) -> None:
-        self.compute, self.numel = compute, numel
+    def __init__(
+        self,
+        compute: dict[int, float],
+        loaded: dict[int, float],
+        ring: dict[int, float],
+        numel: int,
+    ) -> None:
+        # c(m) alone, and c(m) while as many learners as cores compute at once
+        self.compute, self.loaded, self.numel = compute, loaded, numel
         (small, t_small), (large, t_large) = sorted(ring.items())
         # r(2) = 2 (alpha + 4 numel / (2 beta)) at each size
         self.per_byte = max((t_large - t_small) / (2 * 4 * (large - small) / 2), 0.0)
@@ -158,7 +186,8 @@ class Model:
         return 0.0 if n == 1 else 2 * (n - 1) * (self.alpha + self.per_byte * 4 * self.numel / n)
 
     def updates_per_s(self, n: int, batch: int, cores: int) -> float:
-        c = self.compute[-(-batch // n)]
+        share = -(-batch // n)
+        c = self.compute[share] if n == 1 else self.loaded[share]
         return min(cores / (n * c + self.w), 1 / (c + self.ring(n)))
 
 
@@ -306,13 +335,16 @@ def main() -> None:
     shares = {-(-args.batch // computing(t, cores)) for t in tops} | {args.batch}
     shares |= {-(-args.batch // n) for n in PREDICTED}
     compute = {m: 1 / bare_rate(m, args.device, 3.0) for m in sorted(shares)}
+    parallel = {-(-args.batch // computing(t, cores)) for t in tops if computing(t, cores) > 1}
+    loaded = {m: concurrent_seconds(m, args.device, cores) for m in sorted(parallel)}
     numel = reduced_numel()
-    model = Model(compute, ring_seconds([numel // 8, numel]), numel)
+    model = Model(compute, loaded, ring_seconds([numel // 8, numel]), numel)
     bare = 1 / compute[args.batch]
     console.print(
         f"bare loop, one thread: {', '.join(f'{m}: {1e3 * c:.1f} ms' for m, c in compute.items())}"
         f" per update; ring of 2: alpha {1e3 * model.alpha:.2f} ms, "
-        f"{1e3 * model.per_byte * 1e6:.2f} ms/MB"
+        f"{1e3 * model.per_byte * 1e6:.2f} ms/MB; with {cores} at once: "
+        f"{', '.join(f'{m}: {1e3 * c:.1f} ms' for m, c in loaded.items())}"
     )
     table = Table(
         title=f"batch {args.batch}, {args.device}, {cpu_name()}, {cores} cores; "

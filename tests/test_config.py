@@ -14,6 +14,7 @@ from pabal.config import (
     TrainConfig,
     batch_shares,
     dump_config,
+    group_size,
     load_config,
     processes,
 )
@@ -217,3 +218,35 @@ def test_a_config_resolved_before_the_combines_split_still_loads():
 )
 def test_processes_host_learner_0_beside_the_owner_on_its_node(placed, expected):
     assert processes(placed) == expected
+
+
+TWO_NODES = (
+    "cluster.nodes=[{name: a, roles: [owner, evaluator, 'buffer:*', 'actor:*', 'learner:0']},"
+    " {name: b, roles: ['learner:1']}]"
+)
+
+
+@pytest.mark.parametrize(
+    ("sets", "match"),
+    [
+        ([TWO_NODES], r"learner:1 run elsewhere: place every learner on a"),
+        (["algo.batch_size=1"], r"algo\.batch_size \(1\) is smaller than topology\.learners"),
+        (["owner.publish_interval=2"], r"are for owner\.combine async"),
+        (["owner.rounds_in_flight=3"], r"owner\.rounds_in_flight is for owner\.combine sync"),
+    ],
+)
+def test_allreduce_keeps_the_learners_on_the_owners_node_and_refuses_other_keys(sets, match):
+    base = ["mode=cluster", "owner.combine=allreduce", "topology.learners=2"]
+    with pytest.raises(ConfigError, match=match):
+        load_config(None, [*base, *sets])
+
+
+@pytest.mark.parametrize(
+    ("configured", "learners", "expected"), [(None, 6, 2), (4, 6, 4), (8, 3, 3)]
+)
+def test_the_group_takes_the_cores_or_owner_group_size(monkeypatch, configured, learners, expected):
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
+    sets = ["mode=cluster", "owner.combine=allreduce", f"topology.learners={learners}"]
+    if configured is not None:
+        sets.append(f"owner.group_size={configured}")
+    assert group_size(load_config(None, sets)) == expected
