@@ -199,7 +199,21 @@ class BufferDriver:
         return None
 
 
-class LearnerDriver:
+class LearnerState:
+    """What a learner of either exchange keeps in the owner's checkpoint: its sampling RNG and
+    its count of gradients."""
+
+    role: Any
+
+    def save(self) -> dict[str, Any]:
+        return {"generator": self.role.generator.get_state(), "steps": self.role.steps}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.role.generator.set_state(state["generator"])
+        self.role.steps = int(state["steps"])
+
+
+class LearnerDriver(LearnerState):
     """Its own copy of the model, loaded from the owner's broadcasts, or in the owner's process
     the owner's model itself."""
 
@@ -241,13 +255,6 @@ class LearnerDriver:
             "starved": r.starved,
             "rejected": r.rejected,
         }
-
-    def save(self) -> dict[str, Any]:
-        return {"generator": self.role.generator.get_state(), "steps": self.role.steps}
-
-    def restore(self, state: dict[str, Any]) -> None:
-        self.role.generator.set_state(state["generator"])
-        self.role.steps = int(state["steps"])
 
     def finish(self, final: bool) -> None:
         return None
@@ -449,7 +456,7 @@ class EvaluatorDriver:
 
 
 # The drivers whose rules are timed, and so read the process's clock.
-class ReducingLearnerDriver:
+class ReducingLearnerDriver(LearnerState):
     """A member of the learners' group (owner.combine allreduce): its own replica and optimizer,
     or beside the parameter owner the owner's, with the rendezvous store and the coordinator
     that forms the groups."""
@@ -512,13 +519,6 @@ class ReducingLearnerDriver:
             "collective_bytes": r.collective_bytes,
             **{f"{part}_s": seconds for part, seconds in r.seconds.items()},
         }
-
-    def save(self) -> dict[str, Any]:
-        return {"generator": self.role.generator.get_state(), "steps": self.role.steps}
-
-    def restore(self, state: dict[str, Any]) -> None:
-        self.role.generator.set_state(state["generator"])
-        self.role.steps = int(state["steps"])
 
     def finish(self, final: bool) -> None:
         self.role.collective.leave()
