@@ -30,7 +30,6 @@ from typing import Any
 
 import torch
 import yaml
-from bench_cluster import RUN, base_config, sample_counters
 from rich.console import Console
 from rich.table import Table
 
@@ -38,6 +37,9 @@ from pabal.config import placement, processes, validate_config
 from pabal.rundir import RunDir
 from pabal.single import SingleProcessTrainer
 from pabal.testing.ports import free_port
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling benchmark scripts
+from bench_cluster import RUN, base_config, sample_counters
 
 console = Console(width=160)
 DEFAULT_TOPOLOGIES = "single,1/1/1,1/1/2,2/2/4,6/4/6"

@@ -32,7 +32,7 @@ from pabal.messages import (
 )
 from pabal.transport.base import Channel
 from pabal.transport.channels import CHANNELS
-from pabal.transport.zenoh_transport import ZenohSubscription
+from pabal.transport.zenoh_transport import INBOUND_LOSSES, ZenohSubscription
 from pabal.wire import encode
 
 
@@ -270,4 +270,5 @@ def test_the_zenoh_subscription_refuses_and_counts_before_it_tracks_sequences(sc
         sub.on_sample(Sample("pabal/c/flow", encode(message, "c", "buffer-0#1", seq)))
     sub.on_sample(Sample("pabal/c/flow", encode(FlowMessage(0, 5), "c", "buffer-0#1", 0)))
     assert sub.drain() == [FlowMessage(0, 5)]
-    assert dict(counts) == {"rejected/flow": 2, "wire_error/meaning": 2}
+    losses = {k: v for k, v in counts.items() if k.startswith(INBOUND_LOSSES)}
+    assert losses == {"rejected/flow": 2, "wire_error/meaning": 2}
