@@ -175,9 +175,11 @@ def test_a_stall_injected_by_hand_is_reported_within_30_s(tmp_path):
         monitor = subprocess.Popen(
             [*MONITOR, str(path), "--once", "--json", "--wait", "9"], stdout=subprocess.PIPE
         )
-        while time.time() < injected + 30 and not stalls(root):
+        # A loaded machine may pause the tiny cluster's learners past the 4 s timeout before
+        # the injection; only what is reported after it counts.
+        while time.time() < injected + 30 and not stalls(root, since=injected):
             time.sleep(0.2)
-        (event,) = stalls(root)
+        (event,) = stalls(root, since=injected)
         reported_s = event.time - injected
         assert event.fields["where"] == "actors step, buffers receive nothing", event
         assert reported_s < 30
@@ -201,5 +203,5 @@ def kinds(root: Path) -> list[str]:
     return [e.kind for e in RunDir.read_events(root)]
 
 
-def stalls(root: Path) -> list[Event]:
-    return [e for e in RunDir.read_events(root) if e.kind == "stalled"]
+def stalls(root: Path, since: float = 0.0) -> list[Event]:
+    return [e for e in RunDir.read_events(root) if e.kind == "stalled" and e.time >= since]
