@@ -115,10 +115,13 @@ def cluster_rates(
     return steps / dt, updates / dt
 
 
-def single_rates(seconds: float) -> tuple[float, float]:
-    """The same work in single-process mode (one actor, buffer, learner in one loop)."""
+def single_rates(seconds: float, extra: dict | None = None) -> tuple[float, float]:
+    """The same work in single-process mode (one actor, buffer, learner in one loop); `extra`:
+    config sections to merge in."""
     with tempfile.TemporaryDirectory() as tmp:
         data = base_config(Path(tmp), 1, 1, 1, 0)
+        for key, value in (extra or {}).items():
+            data[key] = {**data.get(key, {}), **value}
         data["mode"] = "single"
         data.pop("cluster")
         cfg = validate_config(data)

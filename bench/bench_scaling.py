@@ -34,12 +34,10 @@ from rich.console import Console
 from rich.table import Table
 
 from pabal.config import placement, processes, validate_config
-from pabal.rundir import RunDir
-from pabal.single import SingleProcessTrainer
 from pabal.testing.ports import free_port
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling benchmark scripts
-from bench_cluster import RUN, base_config, sample_counters
+from bench_cluster import base_config, sample_counters, single_rates
 
 console = Console(width=160)
 DEFAULT_TOPOLOGIES = "single,1/1/1,1/1/2,2/2/4,6/4/6"
@@ -203,24 +201,9 @@ def config(root: Path, topology: str, exchange: str, batch: int, device: str, po
 
 
 def run_single(batch: int, device: str, seconds: float) -> dict[str, float]:
-    with tempfile.TemporaryDirectory() as tmp:
-        data = config(Path(tmp), "1/1/1", "sync", batch, device, 0)
-        data["mode"] = "single"
-        data.pop("cluster")
-        trainer = SingleProcessTrainer(validate_config(data), RunDir(Path(tmp) / RUN, False))
-        while trainer.owner.version < 50:
-            trainer.step()
-        steps0, updates0, t0 = trainer.actor.env_steps, trainer.owner.version, time.monotonic()
-        while time.monotonic() - t0 < seconds:
-            trainer.step()
-        dt = time.monotonic() - t0
-        out = {
-            "env_steps/s": (trainer.actor.env_steps - steps0) / dt,
-            "updates/s": (trainer.owner.version - updates0) / dt,
-            "processes": 1,
-        }
-        trainer.close()
-    return out
+    extra = {"algo": {"batch_size": batch}, "run": {"device": device}}
+    steps, updates = single_rates(seconds, extra)
+    return {"env_steps/s": steps, "updates/s": updates, "processes": 1}
 
 
 def run_cluster(
