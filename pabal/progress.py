@@ -51,6 +51,24 @@ class TrainingProgress:
     def update(
         self, env_steps: int, updates: int, returns: Iterable[float], eval_score: float | None
     ) -> None:
+        """Shows the latest figures: at once on a terminal, every PLAIN_INTERVAL_S otherwise."""
+        self._show(env_steps, updates, returns, eval_score, final=False)
+
+    def finish(
+        self, env_steps: int, updates: int, returns: Iterable[float], eval_score: float | None
+    ) -> None:
+        """The last word, once the final evaluation is in: shown whatever the interval, so a
+        run's last line is its end (100% when it reached its budget) and its final score."""
+        self._show(env_steps, updates, returns, eval_score, final=True)
+
+    def _show(
+        self,
+        env_steps: int,
+        updates: int,
+        returns: Iterable[float],
+        eval_score: float | None,
+        final: bool,
+    ) -> None:
         if not (self.live or self.plain):
             return
         recent = list(returns)
@@ -61,9 +79,11 @@ class TrainingProgress:
             self._progress.update(
                 self._task, completed=self.fraction(env_steps, updates), status=status
             )
+            if final:
+                self._progress.refresh()
             return
         now = time.monotonic()
-        if now - self._last_plain >= PLAIN_INTERVAL_S:
+        if final or now - self._last_plain >= PLAIN_INTERVAL_S:
             self._last_plain = now
             pct = 100 * self.fraction(env_steps, updates)
             print(f"[{pct:5.1f}%] {status}", file=sys.stderr, flush=True)

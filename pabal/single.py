@@ -76,19 +76,20 @@ class SingleProcessTrainer:
         stop = StopRequest()
         interrupted = False
         self.run_dir.event("start", updates=r.updates, env_steps=r.env_steps)
-        try:
-            with progress:
+        with progress:
+            try:
                 while not r.budget_reached():
                     if stop:
                         raise KeyboardInterrupt
                     self.step()
                     progress.update(r.env_steps, r.updates, r.recent_returns, r.last_eval)
-        except KeyboardInterrupt:
-            interrupted = True
-            self.run_dir.event("interrupted")
-        finally:
-            stop.restore()
-        error = self._finish(final=not interrupted)
+            except KeyboardInterrupt:
+                interrupted = True
+                self.run_dir.event("interrupted")
+            finally:
+                stop.restore()
+            error = self._finish(final=not interrupted)
+            progress.finish(r.env_steps, r.updates, r.recent_returns, r.last_eval)
         self.run_dir.event("stop", updates=r.updates, env_steps=r.env_steps)
         return Summary(
             env_steps=r.env_steps,

@@ -155,20 +155,32 @@ class Launcher:
         code = EXIT_OK
         self.run_dir.event("node_started", node=self.node, processes=len(self.supervisor.children))
         self._say_who_stands_by()
-        try:
-            with progress:
+        with progress:
+            try:
                 code = self._loop(transport, control, recorder, progress)
-        finally:
-            if self.leader:
-                stop = Control(FINISH if code == EXIT_OK and self._budget_reached else STOP)
-                for _ in range(3):
-                    transport.publish(Channel.CONTROL, stop)
-            self.supervisor.stop_all(self.cfg.cluster.shutdown_timeout_s, later=STOP_LATER)
-            if recorder is not None:
-                _record(recorder, self._heartbeats.drain())
-            transport.close()
-            self.run_dir.event("node_stopped", node=self.node)
+            finally:
+                self._stop_all(transport, recorder, code)
+                if recorder is not None:  # the final evaluation is in: the last word
+                    progress.finish(
+                        recorder.env_steps,
+                        recorder.updates,
+                        recorder.recent_returns,
+                        recorder.last_eval,
+                    )
         return code
+
+    def _stop_all(self, transport, recorder: Recorder | None, code: int) -> None:
+        """FINISH (the budget was reached) or STOP to every process, the evaluator and owner
+        last; what they report while leaving is recorded."""
+        if self.leader:
+            stop = Control(FINISH if code == EXIT_OK and self._budget_reached else STOP)
+            for _ in range(3):
+                transport.publish(Channel.CONTROL, stop)
+        self.supervisor.stop_all(self.cfg.cluster.shutdown_timeout_s, later=STOP_LATER)
+        if recorder is not None:
+            _record(recorder, self._heartbeats.drain())
+        transport.close()
+        self.run_dir.event("node_stopped", node=self.node)
 
     def _loop(self, transport, control, recorder: Recorder | None, progress) -> int:
         while not self._stop:

@@ -82,12 +82,13 @@ class Namespaces:
     """Fresh namespaces (three unless told): a bridge in the first, a veth pair from it to each
     other one."""
 
-    def __init__(self, tag: str, count: int = 3) -> None:
+    def __init__(self, tag: str, count: int = 3, subnet: str = SUBNET) -> None:
         self.names = [f"pabal-{tag}-{chr(ord('a') + i)}" for i in range(count)]
+        self.subnet = subnet  # the first three octets; namespace i gets .i+1
         self.created: list[str] = []
 
     def address(self, i: int) -> str:
-        return f"{SUBNET}.{i + 1}"
+        return f"{self.subnet}.{i + 1}"
 
     def create(self) -> None:
         if os.geteuid() != 0:
