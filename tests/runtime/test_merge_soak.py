@@ -30,7 +30,8 @@ def test_the_soak_config_is_a_valid_cluster_over_three_nodes(tmp_path: Path) -> 
     cfg = load_config(path)
     plan = placement(cfg)
     assert cfg.mode == "cluster" and cfg.run.checkpoint_interval_updates == 500
-    assert {node: len(procs) for node, procs in plan.items()} == dict(zip(ms.NODES, (4, 1, 1)))
+    sizes = {node: len(procs) for node, procs in plan.items()}
+    assert sizes == dict(zip(ms.NODES, (4, 1, 1), strict=True))
     assert cfg.cluster.connect == ["tcp/10.9.9.1:7447"]
 
 
@@ -90,6 +91,7 @@ def test_a_router_kill_and_a_corrupted_resume_recover(tmp_path: Path) -> None:
     assert set(faults) == {"router", "resume"}, report["faults"]
     # Pendulum has no success rate, so the one verdict that must fail is the comparison.
     assert report["problems"] == ["no evaluation both runs reached"]
-    assert all(f["recovered_s"] is not None and f["training_s"] is not None for f in faults.values())
+    for fault in faults.values():
+        assert fault["recovered_s"] is not None and fault["training_s"] is not None, fault
     # The newest checkpoint was corrupted: the run went back to the one before it.
     assert faults["resume"]["lost"] > 100
