@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 from pydantic import BaseModel
 
+from pabal.bundled import find_config
 from pabal.config import TrainConfig, load_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -139,14 +140,23 @@ def _entry(program: str) -> Callable[[list[str]], object]:
 def check_launch(args: argparse.Namespace) -> None:
     if _placeholder(args.config):
         return
-    cfg = load_config(REPO / args.config, args.overrides)  # every --set names a real key
+    path = REPO / args.config
+    if not path.exists():  # a bundled config's name
+        path = find_config(args.config)
+    cfg = load_config(path, args.overrides)  # every --set names a real key
     if args.node is not None and not _placeholder(args.node):
         assert args.node in [n.name for n in cfg.cluster.nodes]
 
 
 def check_monitor(args: argparse.Namespace) -> None:
-    if args.target is not None and not _placeholder(args.target):
-        load_config(REPO / args.target)
+    if args.target is None or _placeholder(args.target):
+        return
+    target = Path(args.target)
+    if target.parts[0] == "runs":  # the run directory of a config the README launches
+        names = {load_config(c).run.name for c in (REPO / "configs").glob("*.yaml")}
+        assert target.name in names, f"pabal-monitor {target}: no config runs {target.name}"
+    else:
+        load_config(REPO / target)
 
 
 def check_pabal(args: argparse.Namespace, produced: set[Path]) -> None:
@@ -194,8 +204,11 @@ def check_pip(command: list[str]) -> None:
 
     extras = PYPROJECT["project"]["optional-dependencies"]
     wanted = {Requirement(r).name: Requirement(r) for r in PYPROJECT["project"]["dependencies"]}
+    wheel = f"dist/pabal-{PYPROJECT['project']['version']}-py3-none-any.whl"
     for arg in command[2:]:
-        if arg.startswith(".["):
+        if arg.endswith(".whl"):
+            assert arg == wheel, f"{arg}: python -m build writes {wheel}"
+        elif arg.startswith(".["):
             assert set(arg[2:-1].split(",")) <= set(extras), arg
         elif not arg.startswith("-"):
             pinned = Requirement(arg)

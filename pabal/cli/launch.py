@@ -12,6 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from pabal.bundled import config_names, find_config
 from pabal.config import ConfigError, TrainConfig, load_config, placement
 from pabal.inputs import InputError
 from pabal.rundir import RunDir, set_aside
@@ -24,7 +25,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         prog="pabal-launch", description=" ".join(__doc__.split("\n\n")[0].split())
     )
     parser.add_argument(
-        "config", type=Path, help="training config (YAML), e.g. configs/single.yaml"
+        "config",
+        type=Path,
+        help="training config (YAML), e.g. configs/single.yaml, or a bundled config's name: "
+        f"{', '.join(config_names())}",
     )
     parser.add_argument(
         "--set",
@@ -58,7 +62,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def resolve(args: argparse.Namespace) -> TrainConfig:
-    cfg = load_config(args.config, args.overrides)
+    cfg = load_config(find_config(args.config), args.overrides)
     if args.resume:
         cfg = RunDir.load_config(cfg.run.dir / cfg.run.name, args.overrides)
     return cfg

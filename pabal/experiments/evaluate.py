@@ -30,6 +30,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
+from pabal.bundled import find_policy
 from pabal.experiments.methods import BY_NAME, METHODS, Method
 from pabal.experiments.stats import MethodSummary, summarize_method
 from pabal.experiments.table import markdown_table
@@ -71,9 +72,10 @@ def make_settings(
     if unknown:
         raise EvalError(f"unknown method {unknown[0]!r}; choose from {', '.join(BY_NAME)}")
     variants = sorted({BY_NAME[m].policy for m in methods} - {None})
-    missing = [str(policies[v]) for v in variants if not policies[v].exists()]
-    if missing:
-        raise EvalError(f"{missing[0]}: policy file not found")
+    try:  # a path that exists, or a bundled policy by name
+        policies = {v: find_policy(policies[v]) for v in variants}
+    except InputError as exc:
+        raise EvalError(str(exc)) from None
     return EvalSettings(
         methods=tuple(methods),
         density=density,

@@ -22,6 +22,7 @@ import torch
 
 from pabal.algo.networks import ACTIVATIONS, TanhGaussianPolicy
 from pabal.builder import build_policy, make_env
+from pabal.bundled import find_policy
 from pabal.checkpoint import CheckpointError, load_best, load_latest
 from pabal.config import load_config
 from pabal.env.observation import OBS_DIM
@@ -140,9 +141,9 @@ def _activation_name(policy: TanhGaussianPolicy) -> str:
 
 
 def read_policy(path: str | Path) -> PolicyFile:
-    """Load a policy file written by `export_policy`."""
-    path = Path(path)
+    """Load a policy file written by `export_policy`: a path, or a bundled policy's name."""
     try:
+        path = find_policy(path)
         data = read_bytes(path)
     except InputError as exc:
         raise PolicyFileError(str(exc)) from None

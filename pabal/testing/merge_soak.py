@@ -49,11 +49,12 @@ from typing import Any
 
 import yaml
 
+from pabal.bundled import find_config
 from pabal.testing.damage import checkpoints, flip_byte
 from pabal.testing.netns import EXIT_CANNOT_RUN, Namespaces, NetnsUnavailable, _ip
 from pabal.testing.soak import checkpoint_version, table
 
-CONFIG = Path(__file__).resolve().parents[2] / "configs" / "merge-2core.yaml"
+CONFIG = find_config("merge-2core")
 RUN = "merge-soak"
 PORT = 7447
 NODES = ("leader", "actor-host-b", "actor-host-c")  # namespace i runs NODES[i]

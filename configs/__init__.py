@@ -1,0 +1,1 @@
+"""The example configs, shipped as package data (`pabal.bundled.find_config`)."""

@@ -1,0 +1,1 @@
+"""The trained merge policies, shipped as package data (`pabal.bundled.find_policy`)."""
