@@ -2,13 +2,15 @@
 
     python bench/bench_time_to_quality.py [--minutes 30] [--config configs/merge-2core.yaml]
         [--eval-interval 5000] [--out runs/time-to-quality] [--plot docs/img/time-to-quality.png]
+        [--peers sb3|none] [--pabal single --pabal 1/1/1 ...]
 
 Trains, one after the other, for the same wall-clock budget each:
   - SB3's SAC, single-process, with the config's recipe where SB3 has the knob: the same
     networks (hidden_layers x hidden_units), batch, gamma, learning rate, tau, n-step returns,
     replay capacity, warm-up length, automatic entropy, torch threads, and the same env and
     reward; one gradient step per env step, as PABAL's single mode;
-  - PABAL: `pabal-launch CONFIG` as a user runs it, stopped with SIGINT when the budget ends.
+  - PABAL: `pabal-launch CONFIG` as a user runs it, stopped with SIGINT when the budget ends;
+    with `--pabal A/B/L` (repeatable) also as a cluster of that topology on loopback.
 Both are evaluated every `--eval-interval` updates on the config's validation scenes
 (eval.first_seed, eval.episodes; mean action), evaluation time inside the budget. Prints the
 success rate at each point against wall clock for both and the first time each reaches 80% and
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -31,6 +34,7 @@ import torch
 from pabal import builder, metrics
 from pabal.config import TrainConfig, load_config
 from pabal.monitor.summary import read_rows
+from pabal.testing.ports import free_port
 
 LAUNCH = str(Path(sys.executable).with_name("pabal-launch"))
 THRESHOLDS = (80, 90)
@@ -99,13 +103,33 @@ def train_sb3(cfg: TrainConfig, minutes: float, interval: int, out: Path) -> lis
     return points
 
 
-def train_pabal(config: Path, minutes: float, interval: int, out: Path) -> list[Point]:
+def topology_sets(topology: str) -> tuple[str, list[str]]:
+    """A run name and the `--set`s for `single` (the config as it is) or A/B/L, a cluster of
+    A actors, B buffers and L learners on loopback."""
+    if topology == "single":
+        return "pabal", []
+    actors, buffers, learners = (int(n) for n in topology.split("/"))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    return f"pabal-{actors}-{buffers}-{learners}", [
+        "mode=cluster",
+        f"topology.actors={actors}",
+        f"topology.buffers={buffers}",
+        f"topology.learners={learners}",
+        f"cluster.listen=['{endpoint}']",
+    ]
+
+
+def train_pabal(
+    config: Path, minutes: float, interval: int, out: Path, topology: str = "single"
+) -> list[Point]:
+    name, topology_set = topology_sets(topology)
     sets = [
-        "run.name=pabal",
+        f"run.name={name}",
         f"run.dir={out}",
         "run.progress=false",
         f"eval.interval_updates={interval}",
         "budget.updates=1000000",
+        *topology_set,
     ]
     cmd = [LAUNCH, str(config), *[x for s in sets for x in ("--set", s)]]
     started_unix = time.time()
@@ -115,7 +139,7 @@ def train_pabal(config: Path, minutes: float, interval: int, out: Path) -> list[
     except subprocess.TimeoutExpired:
         proc.send_signal(signal.SIGINT)
         proc.wait()
-    run_dir = out / "pabal"
+    run_dir = out / name
     evals = {}  # updates -> unix time of the evaluation's event
     for line in (run_dir / "events.jsonl").read_text().splitlines():
         event = json.loads(line)
@@ -179,6 +203,12 @@ def plot(curves: dict[str, list[Point]], path: Path, minutes: float) -> None:
     print(f"plot: {path}")
 
 
+def _topology(text: str) -> str:
+    if text != "single" and not re.fullmatch(r"[1-9][0-9]*/[1-9][0-9]*/[1-9][0-9]*", text):
+        raise argparse.ArgumentTypeError(f"{text!r}: single, or A/B/L such as 1/1/1")
+    return text
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--minutes", type=float, default=30.0)
@@ -186,16 +216,30 @@ def main() -> None:
     parser.add_argument("--eval-interval", type=int, default=5000)
     parser.add_argument("--out", type=Path, default=Path("runs/time-to-quality"))
     parser.add_argument("--plot", type=Path, default=None)
+    parser.add_argument(
+        "--pabal",
+        action="append",
+        default=None,
+        type=_topology,
+        metavar="TOPOLOGY",
+        help="single (the config as it is) or A/B/L actors/buffers/learners; repeatable "
+        "(default: single)",
+    )
+    parser.add_argument("--peers", choices=("sb3", "none"), default="sb3")
     args = parser.parse_args()
     if args.minutes <= 0 or args.eval_interval < 1:
         parser.error("--minutes must be positive and --eval-interval at least 1")
     if args.out.exists():
         parser.error(f"--out {args.out} exists; name a new directory")
     cfg = load_config(args.config)
-    curves = {
-        "Stable-Baselines3 SAC": train_sb3(cfg, args.minutes, args.eval_interval, args.out),
-        "PABAL": train_pabal(args.config, args.minutes, args.eval_interval, args.out),
-    }
+    curves = {}
+    if args.peers == "sb3":
+        curves["Stable-Baselines3 SAC"] = train_sb3(cfg, args.minutes, args.eval_interval, args.out)
+    for topology in args.pabal or ["single"]:
+        label = "PABAL" if topology == "single" else f"PABAL {topology}"
+        curves[label] = train_pabal(
+            args.config, args.minutes, args.eval_interval, args.out, topology
+        )
     (args.out / "curves.json").write_text(json.dumps(curves, indent=1))
     report(curves, args.minutes)
     if args.plot is not None:
