@@ -26,7 +26,7 @@ from pabal.roles.evaluator import EvaluatorRole
 from pabal.roles.learner import LearnerRole
 from pabal.roles.parameter_owner import ParameterOwnerRole
 from pabal.roles.reducing import GroupCoordinator, ReducingLearnerRole
-from pabal.roles.rounds import RoundPlan
+from pabal.roles.rounds import round_plan
 from pabal.runtime.clock import WALL_CLOCK, Clock
 from pabal.transport.base import Transport
 from pabal.transport.collective import Collective
@@ -260,19 +260,6 @@ def build_reducing_learner(
         coordinator=coordinator,
         clock=clock,
     )
-
-
-def round_plan(cfg: TrainConfig, num_learners: int) -> RoundPlan | None:
-    """Under owner.combine sync, who computes which round (None under async): as many groups
-    as rounds in flight (more would add weight transfers, not concurrency), the learners
-    beyond them spares."""
-    owner = cfg.owner
-    if owner.combine != "sync":
-        return None
-    per_round = min(owner.learners_per_round or 1, num_learners)  # one learner in single mode
-    in_flight = owner.rounds_in_flight or 1
-    groups = max(1, min(num_learners // per_round, in_flight))
-    return RoundPlan(num_learners, in_flight, groups, per_round)
 
 
 def build_owner(

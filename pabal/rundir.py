@@ -45,10 +45,26 @@ EVENT_LINES: dict[str, str] = {
         "{computing} of {learners} learners compute at once (owner.group_size; {cores} cores "
         "here): the others stand by to replace a lost one"
     ),
+    "spares": (
+        "{computing} of {learners} learners compute (owner.combine sync: {rounds} rounds in "
+        "flight x {per_round} learners per round); the others are spares that add no speed: "
+        "raise owner.learners_per_round, or use owner.combine allreduce (docs/scaling.md)"
+    ),
 }
 # Fields readers count with: whole numbers in every event that has them.
 COUNT_FIELDS = frozenset(
-    {"updates", "env_steps", "processes", "restarts", "code", "computing", "learners", "cores"}
+    {
+        "updates",
+        "env_steps",
+        "processes",
+        "restarts",
+        "code",
+        "computing",
+        "learners",
+        "cores",
+        "rounds",
+        "per_round",
+    }
 )
 SESSION_STARTS = frozenset({"start", "node_started"})
 SESSION_ENDS = frozenset({"stop", "node_stopped"})

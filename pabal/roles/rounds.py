@@ -7,7 +7,7 @@ rounds_in_flight - 1), so with ahead >= 1 the next rounds are computed while the
 the current one. One round in flight is lockstep: every update is single mode's update exactly.
 
 At most `rounds_in_flight` groups compute at once, so more groups than that add no
-concurrency, only weight transfers: `pabal.builder.round_plan` forms rounds_in_flight groups
+concurrency, only weight transfers: `round_plan` forms rounds_in_flight groups
 and leaves the other learners as spares, which compute nothing. Learner 0 is then in every
 other round (every round in lockstep), and it computes on the owner's own model when it runs
 in the owner's process, and then only the current round (`LearnerRole`): the other groups'
@@ -17,6 +17,8 @@ rounds are the ones computed ahead.
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+from pabal.config import TrainConfig
 
 
 @dataclass(frozen=True)
@@ -83,3 +85,16 @@ class RoundPlan:
         top = held + self.ahead
         round_ = top - (top - group) % self.groups
         return round_ if round_ >= held else None
+
+
+def round_plan(cfg: TrainConfig, num_learners: int) -> RoundPlan | None:
+    """Under owner.combine sync, who computes which round (None under async): as many groups
+    as rounds in flight (more would add weight transfers, not concurrency), the learners
+    beyond them spares."""
+    owner = cfg.owner
+    if owner.combine != "sync":
+        return None
+    per_round = min(owner.learners_per_round or 1, num_learners)  # one learner in single mode
+    in_flight = owner.rounds_in_flight or 1
+    groups = max(1, min(num_learners // per_round, in_flight))
+    return RoundPlan(num_learners, in_flight, groups, per_round)

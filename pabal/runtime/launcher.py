@@ -26,6 +26,7 @@ from pabal.config import (
 )
 from pabal.messages import FINISH, STOP, Control, Heartbeat, Scope
 from pabal.progress import TrainingProgress
+from pabal.roles.rounds import round_plan
 from pabal.rundir import Event, RunDir
 from pabal.runtime.liveness import Liveness, Progress, Stall
 from pabal.runtime.recorder import Recorder
@@ -118,17 +119,29 @@ class Launcher:
             self.supervisor.add(name, argv, logs / f"{name.replace(':', '-')}.log")
 
     def _say_who_stands_by(self) -> None:
-        """allreduce with more learners than the group takes: one line, so that adding
-        learners never slows a run without a word."""
+        """Learners that will compute nothing, in one line, so that adding learners never
+        slows a run without a word: allreduce's standbys beyond the group, sync's spares
+        beyond its rounds in flight."""
         cfg = self.cfg
-        if cfg.owner.combine != "allreduce" or ("owner", 0) not in placement(cfg)[self.node]:
+        if ("owner", 0) not in placement(cfg)[self.node]:
             return
-        computing, learners = group_size(cfg), cfg.topology.learners
-        if computing < learners:
+        learners = cfg.topology.learners
+        plan = round_plan(cfg, learners)
+        if cfg.owner.combine == "allreduce":
             cores = len(os.sched_getaffinity(0))
-            fields = {"computing": computing, "learners": learners, "cores": cores}
-            self.run_dir.event("standby", **fields)
-            print(f"pabal-launch: {Event('standby', fields).line()}", flush=True)
+            kind, fields = "standby", {"computing": group_size(cfg), "cores": cores}
+        elif plan is not None:
+            rounds, per_round = plan.rounds_in_flight, plan.per_round or learners
+            kind, fields = (
+                "spares",
+                {"computing": plan.active, "rounds": rounds, "per_round": per_round},
+            )
+        else:
+            return
+        if fields["computing"] < learners:
+            fields["learners"] = learners
+            self.run_dir.event(kind, **fields)
+            print(f"pabal-launch: {Event(kind, fields).line()}", flush=True)
 
     def run(self) -> int:
         self._stop = StopRequest()

@@ -61,6 +61,7 @@ from pabal.messages import (
     Heartbeat,
     Scope,
 )
+from pabal.roles.rounds import round_plan
 from pabal.testing.configs import tiny_cluster
 from pabal.testing.ports import free_port
 from pabal.testing.processes import stop_launcher
@@ -103,7 +104,7 @@ def listeners(cfg: TrainConfig) -> dict[str, tuple[Channel, list[Proc]]]:
     groups = [g for procs in placement(cfg).values() for g in processes(procs)]
     hosted = {proc for g in groups for proc in g[1:]}
     t, name = cfg.topology, cfg.run.name
-    plan = builder.round_plan(cfg, t.learners)
+    plan = round_plan(cfg, t.learners)
     group_of = (lambda i: 0) if plan is None else plan.group_of
     actors = [("actor", i) for i in range(t.actors)]
     heard: dict[str, tuple[Channel, list[Proc]]] = {

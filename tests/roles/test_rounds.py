@@ -45,8 +45,8 @@ def test_learners_beyond_the_groups_are_spares_that_compute_nothing():
 
 
 def test_the_default_plan_has_as_many_groups_as_rounds_in_flight():
-    from pabal.builder import round_plan
     from pabal.config import TrainConfig
+    from pabal.roles.rounds import round_plan
 
     def plan(**owner):
         return round_plan(TrainConfig.model_validate({"owner": owner}), 6)
