@@ -3,6 +3,8 @@
 Every model rejects unknown keys, so a typo fails loudly with the key path instead of being
 ignored. Defaults are the paper's Table 2; values the paper does not give say where they come
 from. `load_config` is the single entry point; `ConfigError` carries one printable line.
+Every field says what it means in its `description`; docs/configuration.md is rendered from
+them (`python -m pabal.config_reference --write`).
 """
 
 from __future__ import annotations
@@ -26,10 +28,11 @@ class Strict(BaseModel):
 
 
 class LrSchedule(Strict):
-    """Cosine annealing from `start` to `end` over the run's update budget (Table 2)."""
+    """A learning rate: cosine annealing from `start` to `end` over the run's update budget
+    (Table 2)."""
 
-    start: float = Field(gt=0)
-    end: float = Field(ge=0)
+    start: float = Field(gt=0, description="the rate at update 0")
+    end: float = Field(ge=0, description="the rate at `budget.updates`; at most `start`")
 
     @model_validator(mode="after")
     def _end_not_above_start(self) -> LrSchedule:
@@ -39,75 +42,153 @@ class LrSchedule(Strict):
 
 
 class EnvConfig(Strict):
-    """Any gymnasium environment with Box observation and action spaces."""
+    """The environment: any gymnasium environment with Box observation and action spaces."""
 
-    id: str = "Pendulum-v1"
-    kwargs: dict[str, Any] = Field(default_factory=dict)
-    # Extra kwargs for the evaluator's env only. Single-process mode runs two envs in one
-    # process; the merge env needs {backend: traci} there, since libsumo allows one per process.
-    eval_kwargs: dict[str, Any] = Field(default_factory=dict)
-    # Table 2: max steps per episode. Applied as a TimeLimit (truncation, which bootstraps).
-    max_episode_steps: int = Field(default=1000, ge=1)
+    id: str = Field(
+        default="Pendulum-v1",
+        description="a gymnasium id with flat Box spaces, e.g. `pabal/OnRampMerge-v0`",
+    )
+    kwargs: dict[str, Any] = Field(default_factory=dict, description="passed to `gymnasium.make`")
+    eval_kwargs: dict[str, Any] = Field(
+        default_factory=dict,
+        description="added for the evaluator's env only: single-process mode runs two envs in "
+        "one process, and libsumo allows one per process, so the merge configs set "
+        "`{backend: traci}` here",
+    )
+    max_episode_steps: int = Field(
+        default=1000,
+        ge=1,
+        description="Table 2's steps per episode, applied as a TimeLimit: a truncation, so the "
+        "target bootstraps",
+    )
 
 
 class AlgoConfig(Strict):
     """DSAC hyperparameters; defaults from Table 2 of the paper unless noted."""
 
-    name: Literal["dsac", "dsac-t"] = "dsac"
-    hidden_layers: int = Field(default=5, ge=1, le=16)
-    hidden_units: int = Field(default=256, ge=1)
-    activation: Literal["gelu", "relu", "tanh", "elu", "silu"] = "gelu"
-    adam_betas: tuple[float, float] = (0.9, 0.999)
-    actor_lr: LrSchedule = LrSchedule(start=5e-5, end=5e-6)
-    critic_lr: LrSchedule = LrSchedule(start=1e-4, end=1e-5)
-    alpha_lr: LrSchedule = LrSchedule(start=5e-5, end=5e-6)
-    gamma: float = Field(default=0.99, gt=0, le=1)
-    tau: float = Field(default=0.001, gt=0, le=1)
-    # Not in the paper: n-step returns (actors sum n rewards, the target bootstraps with
-    # gamma^n). 1 is the paper's one-step target.
-    n_step: int = Field(default=1, ge=1, le=100)
-    # Update delay m: policy, alpha and target networks are updated every m iterations.
-    delay: int = Field(default=2, ge=1)
-    # Rewards are divided by this before learning. The paper's "reward scale 5" matches the
-    # DSAC-v1 code's reward_scale=0.2 multiplier.
-    reward_scale: float = Field(default=5.0, gt=0)
-    # Not in the paper: 256 is DSAC-v1's batch size.
-    batch_size: int = Field(default=256, ge=1)
-    # Not in the paper: DSAC-v1's TD bound b = 10 (dsac only; dsac-t adapts it to 3 x mean std).
-    td_bound: float = Field(default=10.0, gt=0)
-    init_alpha: float = Field(default=1.0, gt=0)
-    # Target entropy; None means -|A|.
-    target_entropy: float | None = None
-    # Floor of the critic's standard deviation, which keeps the loss's 1/sigma^2 finite. DSAC-v1
-    # clamps log sigma at -0.1 (sigma >= 0.905); a floor of 0.1 let terminal transitions, whose
-    # sigma collapses, weigh up to 100x more than the rest in the mean's 1/sigma^2 term.
-    min_std: float = Field(default=0.9, gt=0)
-    # bf16 autocast on the learner's forward passes (CPU AMX or CUDA); weights stay fp32.
-    precision: Literal["fp32", "bf16"] = "fp32"
+    name: Literal["dsac", "dsac-t"] = Field(
+        default="dsac",
+        description="`dsac` (DSAC-v1) or `dsac-t` (twin distributions, expected-value "
+        "substitution, adaptive bound)",
+    )
+    hidden_layers: int = Field(
+        default=5, ge=1, le=16, description="hidden layers of the value and policy MLPs"
+    )
+    hidden_units: int = Field(default=256, ge=1, description="units per hidden layer")
+    activation: Literal["gelu", "relu", "tanh", "elu", "silu"] = Field(
+        default="gelu", description="the hidden layers' activation"
+    )
+    adam_betas: tuple[float, float] = Field(default=(0.9, 0.999), description="Adam's betas")
+    actor_lr: LrSchedule = Field(
+        default=LrSchedule(start=5e-5, end=5e-6),
+        description="the policy's learning rate (`start` → `end`, cosine over `budget.updates`)",
+    )
+    critic_lr: LrSchedule = Field(
+        default=LrSchedule(start=1e-4, end=1e-5),
+        description="the value distribution's learning rate (`start` → `end`, cosine)",
+    )
+    alpha_lr: LrSchedule = Field(
+        default=LrSchedule(start=5e-5, end=5e-6),
+        description="the entropy temperature α's learning rate (`start` → `end`, cosine)",
+    )
+    gamma: float = Field(default=0.99, gt=0, le=1, description="discount γ")
+    tau: float = Field(default=0.001, gt=0, le=1, description="the target networks' rate τ")
+    n_step: int = Field(
+        default=1,
+        ge=1,
+        le=100,
+        description="not in the paper: n-step returns (actors sum n rewards; the target "
+        "bootstraps with γⁿ); 1 is the paper's one-step target",
+    )
+    delay: int = Field(
+        default=2,
+        ge=1,
+        description="update delay m: the policy, α and the target networks are updated every "
+        "m updates",
+    )
+    reward_scale: float = Field(
+        default=5.0,
+        gt=0,
+        description="rewards are divided by this before learning (the paper's reward scale 5 "
+        "is DSAC-v1's reward_scale 0.2 multiplier)",
+    )
+    batch_size: int = Field(
+        default=256, ge=1, description="transitions per update; not in the paper: DSAC-v1's"
+    )
+    td_bound: float = Field(
+        default=10.0,
+        gt=0,
+        description="not in the paper: DSAC-v1's TD clipping bound b (dsac only; dsac-t adapts "
+        "it to 3 × the mean σ)",
+    )
+    init_alpha: float = Field(default=1.0, gt=0, description="the initial α")
+    target_entropy: float | None = Field(
+        default=None, description="the target entropy; `null` means −|A|"
+    )
+    min_std: float = Field(
+        default=0.9,
+        gt=0,
+        description="floor of the return distribution's σ, which keeps the loss's 1/σ² finite "
+        "(DSAC-v1 clamps log σ at -0.1, σ ≥ 0.905); a floor of 0.1 let terminal transitions, "
+        "whose σ collapses, weigh up to 100× more than the rest in the mean's 1/σ² term",
+    )
+    precision: Literal["fp32", "bf16"] = Field(
+        default="fp32",
+        description="`fp32`, or `bf16` autocast on the learner's forward passes (CPU AMX or "
+        "AVX512-BF16, or CUDA; a CPU without them emulates bf16 an order of magnitude slower, "
+        "and the learner warns); the weights stay fp32",
+    )
 
 
 class BufferConfig(Strict):
     """Replay buffer and flow control."""
 
-    # Not in the paper: DSAC-v1 keeps 500,000 transitions; this is the total over all buffers.
-    capacity: int = Field(default=1_000_000, ge=1)
-    # Learners wait until this many transitions are stored (DSAC-v1: 2,000).
-    min_fill: int = Field(default=10_000, ge=1)
-    # Actors' first warmup_steps env steps: uniform random actions ("uniform", as in SAC),
-    # samples of the untrained policy ("policy", as DSAC-v1's and GOPS's samplers do: gentler
-    # actions, on tasks where uniform ones end every episode within a few steps), or the
-    # actions of a scripted `demonstrator` ("demonstrator": a warm start from a rule's driving).
-    warmup_steps: int = Field(default=10_000, ge=0)
-    warmup_actions: Literal["uniform", "policy", "demonstrator"] = "uniform"
-    # "module:callable" returning an object with reset() and act(env, obs) -> action, e.g.
-    # pabal.experiments.gap_acceptance:GapAcceptanceDemonstrator; only with "demonstrator".
-    demonstrator: str | None = Field(default=None, pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
-    # Sampled transitions per inserted transition (Reverb's SampleToInsertRatio); with batch
-    # 256 and one update per env step this is 256. None disables the limiter.
-    samples_per_insert: float | None = Field(default=256.0, gt=0)
-    # How far (in sampled transitions) the ratio may drift before a side is blocked; split over
-    # the buffers, each raised to room for two chunks in flight per actor (builder.shard_tolerance).
-    ratio_tolerance: float = Field(default=25_600.0, gt=0)
+    capacity: int = Field(
+        default=1_000_000,
+        ge=1,
+        description="transitions, summed over all buffers (not in the paper; DSAC-v1 keeps "
+        "500,000)",
+    )
+    min_fill: int = Field(
+        default=10_000,
+        ge=1,
+        description="learners wait until this many transitions are stored, summed over all "
+        "buffers (DSAC-v1: 2,000)",
+    )
+    warmup_steps: int = Field(
+        default=10_000,
+        ge=0,
+        description="env steps of warm-up actions first, summed over actors",
+    )
+    warmup_actions: Literal["uniform", "policy", "demonstrator"] = Field(
+        default="uniform",
+        description="the warm-up's actions: `uniform` random (as in SAC); `policy`: samples of "
+        "the untrained policy (as DSAC-v1's and GOPS's samplers take: gentler, for tasks where "
+        "uniform actions end every episode within a few steps; the merge configs use it); "
+        "`demonstrator`: the actions of `demonstrator` (a warm start from a rule's driving)",
+    )
+    demonstrator: str | None = Field(
+        default=None,
+        pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",
+        description="`module:callable` returning an object with `reset()` and "
+        "`act(env, obs) -> action`, e.g. "
+        "`pabal.experiments.gap_acceptance:GapAcceptanceDemonstrator`; only with "
+        "`warmup_actions: demonstrator`",
+    )
+    samples_per_insert: float | None = Field(
+        default=256.0,
+        gt=0,
+        description="the replay ratio: transitions sampled per transition inserted (Reverb's "
+        "SampleToInsertRatio; 256 is one update per env step at batch 256); `null` turns the "
+        "limiter off",
+    )
+    ratio_tolerance: float = Field(
+        default=25_600.0,
+        gt=0,
+        description="how far (in sampled transitions) the ratio may drift before sampling (or, "
+        "in a cluster, acting) waits; split over the buffers, each raised to room for two "
+        "chunks in flight per actor (`builder.shard_tolerance`)",
+    )
 
     @model_validator(mode="after")
     def _demonstrator_iff_used(self) -> BufferConfig:
@@ -125,51 +206,87 @@ class BufferConfig(Strict):
 class ActorConfig(Strict):
     """How actors ship experience."""
 
-    # Transitions per message to a buffer (an episode's end always flushes).
-    chunk_size: int = Field(default=32, ge=1)
+    chunk_size: int = Field(
+        default=32,
+        ge=1,
+        description="transitions per message to a buffer (an episode's end always flushes)",
+    )
 
 
 class LearnerConfig(Strict):
     """How learners pace themselves against the parameter owner."""
 
-    # async only: gradients a learner computes on one weight version before it waits for newer
-    # weights. Keeps learners from flooding a slower owner with gradients that would go stale.
-    gradients_per_version: int = Field(default=1, ge=1)
+    gradients_per_version: int = Field(
+        default=1,
+        ge=1,
+        description="async only: gradients a learner computes on one weight version before it "
+        "waits for newer weights, so that learners do not flood a slower owner with gradients "
+        "that would go stale",
+    )
 
 
 class OwnerConfig(Strict):
-    """How the parameter owner turns gradients into updates and broadcasts weights."""
+    """How the parameter owner turns gradients into updates and broadcasts weights.
 
-    # "sync": update v is the sample-weighted mean of one batch's shares (each learner of the
-    # round's group computes one share of algo.batch_size), applied as one Adam step: single
-    # mode's update in any topology, up to the staleness rounds_in_flight allows. "async":
-    # every gradient is one Adam step on arrival, computed on whatever version its learner
-    # held (the paper's PABAL). "allreduce": the learners reduce the shares of each batch among
-    # themselves (a ring all-reduce on their node) and each applies the same Adam step to its
-    # own replica; the owner keeps versions, checkpoints and the actors' policy but sends and
-    # receives no weights or gradients (pabal/roles/reducing.py). Every learner on the owner's
-    # node.
-    combine: Literal["sync", "async", "allreduce"] = "sync"
-    # sync only (default 2): consecutive updates being computed at once. 1 is lockstep (each
-    # share on the newest weights); k lets the next k - 1 rounds be computed while the owner
-    # applies the current one, each share at most k - 1 versions stale (pabal/roles/rounds.py);
-    # the learner in the owner's process always computes on the newest weights.
-    rounds_in_flight: int | None = Field(default=None, ge=1)
-    # sync only (default 1): learners sharing each round's batch. rounds_in_flight groups of
-    # this many take the rounds in turn (more groups would add weight transfers, not
-    # concurrency); learners beyond them are spares. topology.learners must be a multiple.
-    # 1 keeps at most rounds_in_flight learners computing at once (a small machine); more
-    # splits each batch (many cores).
-    learners_per_round: int | None = Field(default=None, ge=1)
-    # allreduce only (default: the owner's node's cores): learners that compute at once. The
-    # others stand by and join when a member is lost: on 2 cores, 6 learners computing a sixth
-    # of each batch each are slower than 2 computing half (docs/scaling.md).
-    group_size: int | None = Field(default=None, ge=1)
-    # async only: broadcast weights every k applied updates (sync sends every version).
-    publish_interval: int = Field(default=1, ge=1)
-    # async only (default 32): drop gradients computed on weights more than this many versions
-    # old (counted). Under sync the bound is rounds_in_flight - 1.
-    max_staleness: int | None = Field(default=None, ge=0)
+    Each combine has keys of its own: the resolved config shows the active combine's keys and
+    null for the others'; setting another combine's key to anything but its default is an error
+    (at its default it is dropped, so configs saved by earlier versions still resume). A cluster
+    file whose pacing cannot work (sync with a publish interval or `gradients_per_version` above
+    1, `learners_per_round` not dividing the learners or above the batch size, or async learners
+    sending fewer gradients per broadcast than the interval) is refused with one line naming the
+    fix."""
+
+    combine: Literal["sync", "async", "allreduce"] = Field(
+        default="sync",
+        description="`sync`: update v is the sample-weighted mean of one batch's shares (each "
+        "learner of the round's group computes one share of `algo.batch_size`), applied as one "
+        "Adam step: single mode's update in any topology, up to the staleness "
+        "`rounds_in_flight` allows. `async`: every gradient is one Adam step on arrival, "
+        "computed on whatever version its learner held (the paper's PABAL). `allreduce`: the "
+        "learners reduce each batch's shares among themselves (a ring all-reduce on their "
+        "node) and each applies the same Adam step to its own replica; the owner keeps "
+        "versions, checkpoints and the actors' policy but sends and receives no weights or "
+        "gradients (`pabal/roles/reducing.py`, docs/scaling.md). Every learner on the owner's "
+        "node",
+    )
+    rounds_in_flight: int | None = Field(
+        default=None,
+        ge=1,
+        description="sync only (default 2): consecutive updates computed at once. `1` is "
+        "lockstep (each share on the newest weights); k lets the next k − 1 rounds be computed "
+        "while the owner applies the current one, each share at most k − 1 versions stale "
+        "(`pabal/roles/rounds.py`); the learner in the owner's process always computes on the "
+        "newest weights",
+    )
+    learners_per_round: int | None = Field(
+        default=None,
+        ge=1,
+        description="sync only (default 1): learners sharing each round's batch, a divisor of "
+        "`topology.learners`. `rounds_in_flight` groups of this many take the rounds in turn "
+        "(more groups would add weight transfers, not concurrency); the learners beyond them "
+        "are spares. 1 keeps at most `rounds_in_flight` learners computing at once (a small "
+        "machine); more splits each batch (many cores)",
+    )
+    group_size: int | None = Field(
+        default=None,
+        ge=1,
+        description="allreduce only (default: the owner's node's cores): learners that compute "
+        "at once; the others stand by and take a lost member's place. On 2 cores, 6 learners "
+        "computing a sixth of each batch each are slower than 2 computing half "
+        "(docs/scaling.md)",
+    )
+    publish_interval: int = Field(
+        default=1,
+        ge=1,
+        description="async only: weights are broadcast every this many applied updates (sync "
+        "sends every version)",
+    )
+    max_staleness: int | None = Field(
+        default=None,
+        ge=0,
+        description="async only (default 32): gradients computed on weights more than this many "
+        "versions old are dropped (and counted); under sync the bound is `rounds_in_flight` − 1",
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -210,24 +327,45 @@ COMBINE_KEYS: dict[str, dict[str, int]] = {
 class TopologyConfig(Strict):
     """Process counts of the PABAL architecture (Table 2: 6 actors, 4 buffers, 6 learners)."""
 
-    actors: int = Field(default=6, ge=1)
-    buffers: int = Field(default=4, ge=1)
-    learners: int = Field(default=6, ge=1)
+    actors: int = Field(default=6, ge=1, description="actor processes, each stepping its own env")
+    buffers: int = Field(
+        default=4, ge=1, description="replay buffer processes, each holding a shard"
+    )
+    learners: int = Field(default=6, ge=1, description="learner processes")
 
 
 class EvalConfig(Strict):
     """Deterministic (mean-action) evaluation: the paper's best 3 of 5 every 20,000 updates."""
 
-    interval_updates: int = Field(default=20_000, ge=1)
-    episodes: int = Field(default=5, ge=1)
-    best_of: int = Field(default=3, ge=1)
-    # Every evaluation runs the scenes reset(seed=first_seed + i), i < episodes: one fixed
-    # validation set, disjoint from `pabal eval`'s scenes (0 upwards, Table 3), so curves compare
-    # like with like and a policy can be chosen on it without touching the test scenes.
-    first_seed: int = Field(default=1_000_000, ge=0)
-    # The validation success rate the run aims at: `pabal-monitor runs/<name>` says where the
-    # run stands against it (reached when, or the best so far and the trend); null: none.
-    target_success: float | None = Field(default=None, gt=0, le=1)
+    interval_updates: int = Field(default=20_000, ge=1, description="updates between evaluations")
+    episodes: int = Field(
+        default=5,
+        ge=1,
+        description="mean-action episodes per evaluation; the outcome rates (success, "
+        "collision, lane end, off road, timeout) are over all of them",
+    )
+    best_of: int = Field(
+        default=3,
+        ge=1,
+        description="the score is the mean return of the best this many of the episodes (the "
+        "paper's best 3 of 5)",
+    )
+    first_seed: int = Field(
+        default=1_000_000,
+        ge=0,
+        description="every evaluation runs the scenes `reset(seed=first_seed + i)`, i < "
+        "`episodes`: one fixed validation set, disjoint from `pabal eval`'s scenes (0 up, "
+        "Table 3), so curves compare like with like and a policy can be chosen on it without "
+        "touching the test scenes",
+    )
+    target_success: float | None = Field(
+        default=None,
+        gt=0,
+        le=1,
+        description="the validation success rate the run aims at: `pabal-monitor runs/<name>` "
+        "gives a one-line verdict against it (reached when, or the best so far and the trend "
+        "of the last three evaluations); `null`: none",
+    )
 
     @model_validator(mode="after")
     def _best_of_at_most_episodes(self) -> EvalConfig:
@@ -239,24 +377,47 @@ class EvalConfig(Strict):
 class BudgetConfig(Strict):
     """Training stops at whichever budget is reached first."""
 
-    updates: int = Field(default=1_000_000, ge=1)
-    env_steps: int | None = Field(default=None, ge=1)
+    updates: int = Field(default=1_000_000, ge=1, description="updates to train")
+    env_steps: int | None = Field(
+        default=None, ge=1, description="env steps to train, over all actors; `null`: no limit"
+    )
 
 
 class RunConfig(Strict):
     """Where the run writes and how it is seeded and placed."""
 
-    name: str = Field(default="pabal", pattern=r"^[A-Za-z0-9._-]+$")
-    dir: Path = Path("runs")
-    seed: int = Field(default=0, ge=0)
-    device: Literal["auto", "cpu", "cuda"] = "auto"
-    # Torch intra-op threads per process; 1 lets several roles share a machine's cores.
-    threads: int = Field(default=1, ge=1)
-    checkpoint_interval_updates: int = Field(default=10_000, ge=1)
-    log_interval_updates: int = Field(default=1_000, ge=1)
-    # Checkpoints kept on disk, newest first.
-    keep_checkpoints: int = Field(default=3, ge=1)
-    progress: bool = True
+    name: str = Field(
+        default="pabal",
+        pattern=r"^[A-Za-z0-9._-]+$",
+        description="the run directory's name and the run id on the wire (`pabal/<name>/...`)",
+    )
+    dir: Path = Field(default=Path("runs"), description="the parent of run directories")
+    seed: int = Field(
+        default=0, ge=0, description="seeds every role (each role derives its own stream)"
+    )
+    device: Literal["auto", "cpu", "cuda"] = Field(
+        default="auto",
+        description="where learners and the parameter owner compute (`auto`: CUDA when torch "
+        "sees a device); actors always run on the CPU",
+    )
+    threads: int = Field(
+        default=1,
+        ge=1,
+        description="torch intra-op threads per process; 1 lets several roles share a "
+        "machine's cores",
+    )
+    checkpoint_interval_updates: int = Field(
+        default=10_000, ge=1, description="updates between checkpoints"
+    )
+    log_interval_updates: int = Field(
+        default=1_000, ge=1, description="updates between learner metric rows"
+    )
+    keep_checkpoints: int = Field(
+        default=3, ge=1, description="checkpoints kept on disk, newest first"
+    )
+    progress: bool = Field(
+        default=True, description="a progress bar on a terminal, a line every 30 s otherwise"
+    )
 
 
 ROLES = ("owner", "evaluator", "buffer", "learner", "actor")
@@ -269,8 +430,15 @@ ENDPOINT = re.compile(r"^(tcp|tls|udp|quic)/(\[[0-9a-fA-F:.]+\]|[A-Za-z0-9.-]+):
 class NodeConfig(Strict):
     """One machine and the processes it runs, e.g. roles: [owner, "buffer:*", "actor:0-2"]."""
 
-    name: str = Field(pattern=r"^[A-Za-z0-9._-]+$")
-    roles: list[str] = Field(min_length=1)
+    name: str = Field(
+        pattern=r"^[A-Za-z0-9._-]+$",
+        description="the node's name, as `pabal-launch CONFIG --node NAME` takes it",
+    )
+    roles: list[str] = Field(
+        min_length=1,
+        description="the processes it runs: `owner`, `evaluator`, `buffer`, `learner` or "
+        "`actor` (all of that role), each optionally with `:N`, `:N-M` or `:*`",
+    )
 
     @model_validator(mode="after")
     def _roles_parse(self) -> NodeConfig:
@@ -290,9 +458,12 @@ class TlsConfig(Strict):
     (owner, learner, ..., launcher, monitor, router) and the router allows each only its own
     channels (`pabal.transport.acl`); without it every process presents the same one."""
 
-    ca: Path
-    cert: Path
-    key: Path
+    ca: Path = Field(description="the certificate authority that signs every peer's certificate")
+    cert: Path = Field(
+        description="the certificate a process presents; `{role}` in it stands for the "
+        "process's identity"
+    )
+    key: Path = Field(description="its private key; `{role}` in both `cert` and `key`, or neither")
 
     @model_validator(mode="after")
     def _both_or_neither_per_role(self) -> TlsConfig:
@@ -322,32 +493,81 @@ class ClusterConfig(Strict):
             )
         ],
         min_length=1,
+        description="the machines and the processes each runs, `[{name, roles}]`, e.g. roles "
+        '`[owner, "buffer:*", "actor:0-2"]`; every process of the topology placed exactly once',
     )
-    # The node whose launcher runs the Zenoh router, records metrics and decides when to stop.
-    router_node: str | None = None
-    # The router listens here; loopback unless you name other interfaces.
-    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"], min_length=1)
-    # What processes connect to; defaults to `listen` (set it when the router listens on 0.0.0.0).
-    connect: list[str] | None = None
-    tls: TlsConfig | None = None
-    max_restarts: int = Field(default=5, ge=0)
-    restart_backoff_s: float = Field(default=1.0, gt=0)
-    # A process silent this long (heartbeats come every second) is shown dead by pabal-monitor
-    # and killed and restarted by its launcher; while it builds its roles it has
-    # `startup_timeout_s` (a new interpreter importing torch and starting SUMO on a loaded node).
-    heartbeat_timeout_s: float = Field(default=5.0, ge=2.0)
-    # Start workers as forks of a server that has imported torch and the runtime (a restart
-    # then takes a fork, not a new interpreter's 2-3 s of imports); false: a new interpreter.
-    fork_workers: bool = True
-    startup_timeout_s: float = Field(default=120.0, gt=0)
-    shutdown_timeout_s: float = Field(default=30.0, gt=0)
-    # A run whose env steps, buffer inserts, gradients or updates stop advancing this long while
-    # every process heartbeats is stalled (`pabal.runtime.liveness.Progress`): the launcher
-    # records where it likely stopped, pabal-monitor shows it in red, and then, by `on_stall`,
-    # the launcher only warns, or also restarts the processes of the roles on either side of
-    # that place (as crashed ones are: with the backoff, within max_restarts).
-    stall_timeout_s: float = Field(default=20.0, ge=2.0)
-    on_stall: Literal["warn", "restart"] = "warn"
+    router_node: str | None = Field(
+        default=None,
+        description="the node whose launcher runs the Zenoh router, records metrics and ends "
+        "the run at the budget; `null`: the first node",
+    )
+    listen: list[str] = Field(
+        default_factory=lambda: ["tcp/127.0.0.1:7447"],
+        min_length=1,
+        description="the router's endpoints; loopback unless you name other interfaces",
+    )
+    connect: list[str] | None = Field(
+        default=None,
+        description="what every process connects to; `null`: `listen` (set it when the router "
+        "listens on 0.0.0.0)",
+    )
+    tls: TlsConfig | None = Field(
+        default=None,
+        description="`{ca, cert, key}` for mutual TLS; `{role}` in `cert` and `key` gives each "
+        "process its identity's certificate and turns on per-role access control "
+        "(deploy/README.md); `null`: no TLS",
+    )
+    max_restarts: int = Field(
+        default=5,
+        ge=0,
+        description="restarts of a process in a row (each within 60 s of its last start) "
+        "before the run gives up",
+    )
+    restart_backoff_s: float = Field(
+        default=1.0,
+        gt=0,
+        description="the wait before a restart; it doubles up to 30 s and resets after a "
+        "healthy minute",
+    )
+    heartbeat_timeout_s: float = Field(
+        default=5.0,
+        ge=2.0,
+        description="a process silent this long (heartbeats come every second; at least 2 s) is "
+        "shown dead by `pabal-monitor` and killed and restarted by its launcher, like a crashed "
+        "one",
+    )
+    fork_workers: bool = Field(
+        default=True,
+        description="start workers as forks of a server that has imported torch and the "
+        "runtime (a restart then takes a fork, under a second, not a new interpreter's 2-3 s "
+        "of imports); `false`: a new interpreter each",
+    )
+    startup_timeout_s: float = Field(
+        default=120.0,
+        gt=0,
+        description="the heartbeat timeout while a process builds its roles (a new interpreter "
+        "importing torch and starting SUMO on a loaded node)",
+    )
+    shutdown_timeout_s: float = Field(
+        default=30.0, gt=0, description="the orderly stop's limit per stage before SIGKILL"
+    )
+    stall_timeout_s: float = Field(
+        default=20.0,
+        ge=2.0,
+        description="a run whose env steps, buffer inserts, gradients or updates stop advancing "
+        "this long (at least 2 s) while every process heartbeats is stalled "
+        "(`pabal.runtime.liveness.Progress`): `stalled` in events.jsonl and train.log names "
+        "what stopped and the likely "
+        'place (e.g. "actors step, buffers receive nothing"), and `pabal-monitor` shows it '
+        "in red",
+    )
+    on_stall: Literal["warn", "restart"] = Field(
+        default="warn",
+        description="after recording a stall, `warn`: nothing more; `restart`: the launcher "
+        "also restarts the processes of the roles on either side of that place, as crashed "
+        "ones (with the backoff; a stall that restarts do not mend ends the run once "
+        "`max_restarts` is spent)",
+    )
 
     @model_validator(mode="after")
     def _endpoints_parse(self) -> ClusterConfig:
@@ -372,18 +592,26 @@ class ClusterConfig(Strict):
 class TrainConfig(Strict):
     """The whole training configuration."""
 
-    mode: Literal["single", "cluster"] = "single"
-    run: RunConfig = RunConfig()
-    env: EnvConfig = EnvConfig()
-    algo: AlgoConfig = AlgoConfig()
-    buffer: BufferConfig = BufferConfig()
-    actor: ActorConfig = ActorConfig()
-    learner: LearnerConfig = LearnerConfig()
-    owner: OwnerConfig = OwnerConfig()
-    topology: TopologyConfig = TopologyConfig()
-    eval: EvalConfig = EvalConfig()
-    budget: BudgetConfig = BudgetConfig()
-    cluster: ClusterConfig = ClusterConfig()
+    mode: Literal["single", "cluster"] = Field(
+        default="single",
+        description="`single`: every role in one process; `cluster`: each role its own OS "
+        "process, placed by `cluster.nodes`",
+    )
+    run: RunConfig = Field(default=RunConfig(), description="the run directory, seed, device")
+    env: EnvConfig = Field(default=EnvConfig(), description="the environment")
+    algo: AlgoConfig = Field(default=AlgoConfig(), description="DSAC's hyperparameters")
+    buffer: BufferConfig = Field(default=BufferConfig(), description="replay and flow control")
+    actor: ActorConfig = Field(default=ActorConfig(), description="how actors ship experience")
+    learner: LearnerConfig = Field(default=LearnerConfig(), description="learners' pacing")
+    owner: OwnerConfig = Field(
+        default=OwnerConfig(), description="how gradients become updates (`combine`)"
+    )
+    topology: TopologyConfig = Field(default=TopologyConfig(), description="process counts")
+    eval: EvalConfig = Field(default=EvalConfig(), description="the evaluator's validation")
+    budget: BudgetConfig = Field(default=BudgetConfig(), description="when training stops")
+    cluster: ClusterConfig = Field(
+        default=ClusterConfig(), description="nodes, router, TLS, restarts (cluster mode)"
+    )
 
     @model_validator(mode="after")
     def _placement_is_complete(self) -> TrainConfig:

@@ -1,5 +1,6 @@
-"""The README stays true: every config field documented, every command it shows runs its
-program's real parser on real inputs, every path it names exists, and its code runs."""
+"""The README and the pages it leads to stay true: every config field is in the configuration
+reference, every command they show runs its program's real parser on real inputs, every path
+they name exists, and the README's code runs."""
 
 from __future__ import annotations
 
@@ -7,11 +8,13 @@ import argparse
 import fnmatch
 import importlib
 import importlib.util
+import os
 import re
 import runpy
 import shlex
 import sys
 import tomllib
+import typing
 from collections.abc import Callable
 from pathlib import Path
 
@@ -23,10 +26,18 @@ from pabal.config import TrainConfig, load_config
 
 REPO = Path(__file__).resolve().parents[1]
 README = (REPO / "README.md").read_text()
+CONFIGURATION = (REPO / "docs" / "configuration.md").read_text()
+# The pages whose commands and paths are checked: the README, the latest results with their
+# commands, running in full and the configuration reference (paths relative to the repository,
+# links to each page's directory).
+PAGES = {
+    name: (REPO / name).read_text()
+    for name in ("README.md", "docs/results.md", "docs/running.md", "docs/configuration.md")
+}
 PYPROJECT = tomllib.loads((REPO / "pyproject.toml").read_text())
 SCRIPTS = PYPROJECT["project"]["scripts"]  # program -> "module:function"
 IGNORED = [line.strip().strip("/") for line in (REPO / ".gitignore").read_text().splitlines()]
-# What the repository holds at its top: a path the README names starts with one of these.
+# What the repository holds at its top: a path a page names starts with one of these.
 TOP = {
     p.name
     for p in REPO.iterdir()
@@ -35,19 +46,33 @@ TOP = {
 SHELL_OPERATORS = {"&&", "||", ";", "|", "&"}
 
 
+def models(annotation: object) -> list[type[BaseModel]]:
+    """The models a field holds: itself, or inside a list or an optional."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    return [m for arg in typing.get_args(annotation) for m in models(arg)]
+
+
 def fields(model: type[BaseModel], prefix: str = "") -> list[str]:
     out = []
     for name, info in model.model_fields.items():
         out.append(prefix + name)
-        sub = info.annotation
-        if isinstance(sub, type) and issubclass(sub, BaseModel):
+        for sub in models(info.annotation):
             out += fields(sub, prefix + name + ".")
     return out
 
 
 @pytest.mark.parametrize("path", fields(TrainConfig))
 def test_every_config_field_is_in_the_reference(path):
-    assert f"`{path.split('.')[-1]}`" in README, f"README config reference lacks {path}"
+    """A row of docs/configuration.md names it (tests/test_config_reference.py checks that the
+    file is what the models render, each field with its description)."""
+    key = re.escape(path.split(".")[-1])
+    assert re.search(rf"^\| \[?`{key}`", CONFIGURATION, re.M), f"no row for {path}"
+
+
+def test_the_readme_leads_to_the_reference_and_the_results():
+    for page in ("docs/configuration.md", "docs/results.md", "docs/running.md"):
+        assert f"]({page})" in README, page
 
 
 def test_quick_start_commands_are_make_targets():
@@ -57,19 +82,34 @@ def test_quick_start_commands_are_make_targets():
     assert "make test" in (REPO / ".ci" / "run").read_text()
 
 
-# ------------------------------------------------------------------ the README's code
-def blocks(language: str = "") -> list[str]:
+# ------------------------------------------------------------------ the pages' code
+def blocks(language: str = "", pages: tuple[str, ...] = tuple(PAGES)) -> list[str]:
     return [
         b
-        for lang, b in re.findall(r"^```(\w*)\n(.*?)^```", README, re.M | re.S)
+        for page in pages
+        for lang, b in re.findall(r"^```(\w*)\n(.*?)^```", PAGES[page], re.M | re.S)
         if lang == language
     ]
 
 
 def spans() -> list[str]:
     """Inline code of the prose, a span that breaks across lines joined again."""
-    prose = re.sub(r"^```.*?^```", "", README, flags=re.M | re.S)
-    return [" ".join(s.split()) for s in re.findall(r"`([^`]+)`", prose)]
+    found = []
+    for text in PAGES.values():
+        prose = re.sub(r"^```.*?^```", "", text, flags=re.M | re.S)
+        found += [" ".join(s.split()) for s in re.findall(r"`([^`]+)`", prose)]
+    return found
+
+
+def links() -> list[str]:
+    """The targets of the pages' links and images, as paths from the repository's top."""
+    found = []
+    for page, text in PAGES.items():
+        for target in re.findall(r"\]\(([^)]+)\)", text):
+            target = target.split("#")[0]
+            if target and "://" not in target:
+                found.append(os.path.normpath(os.path.join(os.path.dirname(page), target)))
+    return found
 
 
 def command_lines() -> list[str]:
@@ -152,7 +192,7 @@ def check_monitor(args: argparse.Namespace) -> None:
     if args.target is None or _placeholder(args.target):
         return
     target = Path(args.target)
-    if target.parts[0] == "runs":  # the run directory of a config the README launches
+    if target.parts[0] == "runs":  # the run directory of a config the pages launch
         names = {load_config(c).run.name for c in (REPO / "configs").glob("*.yaml")}
         assert target.name in names, f"pabal-monitor {target}: no config runs {target.name}"
     else:
@@ -161,7 +201,7 @@ def check_monitor(args: argparse.Namespace) -> None:
 
 def check_pabal(args: argparse.Namespace, produced: set[Path]) -> None:
     """Every input a subcommand reads is in the repository, a placeholder, or what another
-    README command writes (`pabal eval`'s directory)."""
+    command of the pages writes (`pabal eval`'s directory)."""
     inputs = {
         "curves": lambda: args.runs,
         "export": lambda: [args.run_dir],
@@ -237,7 +277,7 @@ PROGRAMS = {*SCRIPTS, "python", "python3", "make", "pip", "pytest", "tensorboard
 COMMANDS = commands()
 
 
-def test_the_readme_shows_each_kind_of_command():
+def test_the_pages_show_each_kind_of_command():
     names = {Path(c[0]).name for c in COMMANDS}
     assert names >= {*SCRIPTS, "python", "make", "pip", "pytest", "tensorboard"}, names
     assert len(COMMANDS) >= 40
@@ -264,15 +304,15 @@ def test_command_parses_and_its_inputs_exist(command, monkeypatch):
 
 
 def named_paths() -> list[str]:
-    """Paths in the repository that the README names: in links, code and its layout trees."""
+    """Paths in the repository that the pages name: in links, code and layout trees."""
     words = [w for text in [*blocks(), *spans()] for w in text.split()]
-    words += re.findall(r"\]\(([^)]+)\)", README) + layout_paths()
+    words += links() + layout_paths()
     paths = {w.strip("(),;:.'\"") for w in words}
     return sorted(p for p in paths if p.split("/")[0] in TOP and ("/" in p or "." in p))
 
 
 def layout_paths() -> list[str]:
-    """Files a tree of the README names: an entry indented by two spaces is inside the
+    """Files a tree of the pages names: an entry indented by two spaces is inside the
     directory above it, and a bare file name in an entry's description is in its directory."""
     found = []
     for block in blocks():
@@ -297,7 +337,7 @@ ENV_IDS = ("pabal/OnRampMerge-v0",)  # names like a path: checked as registered 
 
 
 @pytest.mark.parametrize("path", named_paths())
-def test_every_path_the_readme_names_exists(path):
+def test_every_path_the_pages_name_exists(path):
     if path in ENV_IDS:
         import gymnasium as gym
 
@@ -313,13 +353,13 @@ def test_every_path_the_readme_names_exists(path):
 def test_the_curves_command_draws_the_committed_runs(tmp_path):
     from pabal.cli.pabal import main
 
-    (curves,) = [c for c in COMMANDS if c[:2] == ["pabal", "curves"]]
+    (curves,) = {tuple(c) for c in COMMANDS if c[:2] == ["pabal", "curves"]}
     assert main([*curves[1:], "--out", str(tmp_path / "c.png")]) == 0
     assert (tmp_path / "c.png").stat().st_size > 0
 
 
 def test_the_env_and_shield_snippet_runs():
-    (snippet,) = blocks("python")
+    (snippet,) = blocks("python", pages=("README.md",))
     scope: dict = {}
     exec(compile(snippet, "README.md", "exec"), scope)
     env, info = scope["env"], scope["info"]
