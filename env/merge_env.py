@@ -17,7 +17,7 @@ import os
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, cast
 
 import gymnasium as gym
 import numpy as np
@@ -135,7 +135,14 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
             still is the action 0. `controls()` and `command()` translate.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+    # gym.make reads metadata off the class, but gym.Env declares it an instance variable.
+    metadata: ClassVar[dict[str, Any]] = {  # type: ignore[misc]
+        "render_modes": ["rgb_array", "human"],
+        "render_fps": 10,
+    }
+    # Both spaces are boxes (set in __init__), narrower than gym.Env's Space.
+    observation_space: gym.spaces.Box
+    action_space: gym.spaces.Box
 
     def __init__(
         self,
@@ -350,7 +357,8 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         results = self._results
         g, dims, ego_x = self.geometry, self._dims, float(self._ego[0])
         cos, sin, radians = math.cos, math.sin, math.radians
-        rows, kinds = [], []
+        rows: list[tuple[float, ...]] = []
+        kinds: list[int] = []
         low, high = ego_x - reach, ego_x + reach
         for vid, var in results.items():
             fx, fy = var[_VAR_POSITION]
@@ -714,6 +722,11 @@ class OnRampMergeEnv(gym.Env[np.ndarray, np.ndarray]):
         self._results = None
         self._needs_reload = self._episode_over = True
         super().close()
+
+
+def base_env(env: gym.Env) -> OnRampMergeEnv:
+    """The `OnRampMergeEnv` under `env`'s wrappers, for an env made as `pabal/OnRampMerge-v0`."""
+    return cast(OnRampMergeEnv, env.unwrapped)
 
 
 def _rgba(color: Sequence[float]) -> tuple[int, int, int, int]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib
 import warnings
 from pathlib import Path
+from typing import cast
 
 import gymnasium as gym
 import numpy as np
@@ -64,9 +65,10 @@ def resolve_device(name: str) -> torch.device:
 
 
 def space_dims(env: gym.Env) -> tuple[int, np.ndarray, np.ndarray]:
-    space = env.action_space
+    # A run's envs observe and act in boxes: vectors in, bounded vectors out.
+    space = cast(gym.spaces.Box, env.action_space)
     return (
-        env.observation_space.shape[0],
+        cast(gym.spaces.Box, env.observation_space).shape[0],
         space.low.astype(np.float32),
         space.high.astype(np.float32),
     )

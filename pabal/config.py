@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import os
 import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -317,7 +318,7 @@ class OwnerConfig(Strict):
 
 
 # The owner keys each combine uses, with their defaults.
-COMBINE_KEYS: dict[str, dict[str, int]] = {
+COMBINE_KEYS: dict[str, dict[str, int | None]] = {
     "sync": {"rounds_in_flight": 2, "learners_per_round": 1},
     "async": {"max_staleness": 32},
     "allreduce": {"group_size": None},
@@ -779,7 +780,7 @@ class ConfigError(InputError):
     """A configuration problem, printable as one line: source, key path, what was expected."""
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> TrainConfig:
+def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -> TrainConfig:
     """Read a YAML file (or the defaults when path is None), apply `--set` overrides, validate.
 
     An error names where the offending value came from: the `--set` that set the key (or, for
@@ -803,7 +804,9 @@ def validate_config(data: dict[str, Any], source: str = "<config>") -> TrainConf
         raise ConfigError(f"{source}: {_first_error(exc)}") from None
 
 
-def _blamed(exc: ValidationError, read: dict[str, Any], overrides: list[str], source: str) -> str:
+def _blamed(
+    exc: ValidationError, read: dict[str, Any], overrides: Sequence[str], source: str
+) -> str:
     """Where the first error's value came from: `--set KEY=VALUE` or the file."""
     loc = tuple(str(p) for p in exc.errors()[0]["loc"])
     for item in reversed(overrides):  # the last --set of a key is the one that counts

@@ -219,7 +219,7 @@ class Gradients(Generic[A]):
     batch_mean_std: A
     stats: dict[str, float] = field(default_factory=dict)
 
-    def fault(self, scope: Scope) -> str | None:
+    def fault(self: Gradients[np.ndarray], scope: Scope) -> str | None:
         """Why no learner of the run could have sent these gradients: sizes of the model,
         magnitudes Adam can take, the policy and temperature together, known statistics.
         Whether the owner takes them (their round, its version) is the owner's to say."""

@@ -6,6 +6,9 @@ termination and truncation; nothing is allocated after construction.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
 
 from pabal.messages import Batch, TransitionChunk
@@ -88,7 +91,7 @@ class ReplayBuffer:
             "inserted": self.inserted,
         }
 
-    def restore(self, state: dict[str, np.ndarray | int]) -> None:
+    def restore(self, state: Mapping[str, Any]) -> None:
         n = len(state["reward"])
         if n > self.capacity:
             raise ValueError(f"checkpoint holds {n} transitions, capacity is {self.capacity}")

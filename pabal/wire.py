@@ -130,7 +130,7 @@ def count_rejected(counts: Counter[str], channel: Channel, error: WireError) -> 
 def _pack(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         arr = np.ascontiguousarray(value)
-        data = memoryview(arr).cast("B") if arr.size else b""  # packed without a copy
+        data = arr.data.cast("B") if arr.size else b""  # packed without a copy
         return {"dtype": arr.dtype.str, "shape": list(arr.shape), "data": data}
     if isinstance(value, dict):
         return {k: _pack(v) for k, v in value.items()}

@@ -195,6 +195,8 @@ class SafetyShield:
         u_star, u_low, u_high = ((a - self._mid) / self._half for a in (a_star, low, high))
         target = _Target(u_star, self._weight(world), u_low, u_high)
         best, iterations = self._search(model, target, (g, jac) if in_box else None)
+        # Every start point is offered to `best`: it holds one unless the violations were NaN.
+        assert best.u is not None and best.g is not None
         status = Status.CORRECTED if best.feasible else Status.INFEASIBLE
         return self._finish(self._to_action(best.u), best.g, status, iterations, start)
 

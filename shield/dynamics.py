@@ -14,6 +14,7 @@ Action (shape (2,)): [a_x, delta]
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +33,9 @@ class BicycleParams:
     dt: float = 0.1
 
 
-def bicycle_step(state: np.ndarray, action: np.ndarray, params: BicycleParams) -> np.ndarray:
+def bicycle_step(
+    state: np.ndarray, action: np.ndarray | Sequence[float], params: BicycleParams
+) -> np.ndarray:
     """Advance [x, y, phi, v] by one step of params.dt under action [a_x, delta].
 
     Slip angle beta = atan(lr / (lf + lr) * tan(delta)); the speed is integrated first

@@ -9,12 +9,23 @@ apart from `pabal.shield` so that the shield itself never imports gymnasium.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, SupportsFloat
+from typing import Any, Protocol, SupportsFloat, cast
 
 import gymnasium as gym
 import numpy as np
 
 from pabal.shield.core import SafetyShield, ShieldResult, Status
+from pabal.shield.world import World
+
+
+class ShieldableEnv(Protocol):
+    """What the wrapped env's `unwrapped` must provide (as `pabal/OnRampMerge-v0` does)."""
+
+    def world(self) -> World: ...
+
+    def controls(self, action: np.ndarray) -> np.ndarray: ...
+
+    def command(self, controls: np.ndarray) -> np.ndarray: ...
 
 
 def step_info(result: ShieldResult, proposed: np.ndarray) -> dict[str, Any]:
@@ -55,7 +66,7 @@ class ShieldWrapper(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        base = self.env.unwrapped
+        base = cast(ShieldableEnv, self.env.unwrapped)
         proposed = base.controls(np.asarray(action, dtype=np.float64))
         result = self.shield.correct(base.world(), proposed)
         self._episode_interventions += result.status is not Status.UNCHANGED
@@ -84,7 +95,7 @@ def shielded_policy(
     """
 
     def act(obs: Any) -> np.ndarray:
-        base = env.unwrapped
+        base = cast(ShieldableEnv, env.unwrapped)
         a_star = base.controls(np.asarray(mean_action(obs), dtype=np.float64))
         return base.command(shield.correct(base.world(), a_star).action)
 

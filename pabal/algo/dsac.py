@@ -17,6 +17,7 @@ the policy objective J_actor, the temperature objective J(alpha) and the target 
 from __future__ import annotations
 
 import math
+from typing import Any, TypedDict
 
 import torch
 from torch import nn
@@ -33,6 +34,14 @@ SAMPLE_CLIP = {"dsac": 2.0, "dsac-t": 3.0}
 DSACT_EPS = 0.1
 
 
+class _NetShape(TypedDict):
+    """The hidden layers every network of the model shares (keywords of its constructor)."""
+
+    layers: int
+    units: int
+    activation: str
+
+
 class DSACModel(nn.Module):
     """Policy, value distribution(s), their targets and log(alpha), with a weight version."""
 
@@ -44,7 +53,7 @@ class DSACModel(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.twin = cfg.name == "dsac-t"
-        net = dict(layers=cfg.hidden_layers, units=cfg.hidden_units, activation=cfg.activation)
+        net = _NetShape(layers=cfg.hidden_layers, units=cfg.hidden_units, activation=cfg.activation)
         self.policy = TanhGaussianPolicy(obs_dim, low, high, **net)
         self.target_policy = TanhGaussianPolicy(obs_dim, low, high, **net)
         n_critics = 2 if self.twin else 1
@@ -149,8 +158,11 @@ def average_gradients(grads: list[Gradients], samples: list[int]) -> Gradients:
         raise ValueError(f"cannot average gradients of rounds {sorted(rounds)}")
     w = torch.tensor(samples, dtype=torch.float32) / sum(samples)
 
-    def mean(tensors: list[torch.Tensor]) -> torch.Tensor:
-        stacked = torch.stack(tensors)
+    def mean(tensors: list[torch.Tensor | None]) -> torch.Tensor:
+        present = [t for t in tensors if t is not None]
+        if len(present) != len(tensors):
+            raise ValueError("cannot average gradients with and without a policy part")
+        stacked = torch.stack(present)
         return (stacked * w.to(stacked.device).view(-1, *[1] * (stacked.dim() - 1))).sum(0)
 
     with_policy = grads[0].policy is not None
@@ -243,7 +255,13 @@ def gaussian_td_loss(
         L = (q - y)^2 / (2 sg(sigma)^2) + (sg(q) - y_clip)^2 / (2 sigma^2) + log sigma
     """
     q_fixed, std_fixed = q.detach(), std.detach()
-    y_clip = q_fixed + (sample_target - q_fixed).clamp(-bound, bound)
+    diff = sample_target - q_fixed
+    # The same call either way: clamp's overloads take both bounds as tensors or as numbers.
+    if isinstance(bound, torch.Tensor):
+        clipped = diff.clamp(-bound, bound)
+    else:
+        clipped = diff.clamp(-bound, bound)
+    y_clip = q_fixed + clipped
     mean_term = (q - mean_target).pow(2) / (2 * std_fixed.pow(2))
     std_term = (q_fixed - y_clip).pow(2) / (2 * std.pow(2)) + torch.log(std)
     return (mean_term + std_term).mean()
@@ -340,13 +358,13 @@ class DSACOptimizer:
         tau = self.model.cfg.tau
         current.copy_(torch.where(current <= 0, batch, (1 - tau) * current + tau * batch))
 
-    def state_dict(self) -> dict[str, object]:
+    def state_dict(self) -> dict[str, Any]:
         return {
             "updates": self.updates,
             "optimizers": {g: o.state_dict() for g, o in self.optimizers.items()},
         }
 
-    def load_state_dict(self, state: dict[str, object]) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:
         self.updates = int(state["updates"])
         for g, o in self.optimizers.items():
             o.load_state_dict(state["optimizers"][g])

@@ -34,6 +34,10 @@ def mlp(in_dim: int, out_dim: int, layers: int, units: int, activation: str) -> 
 class TanhGaussianPolicy(nn.Module):
     """pi(a|s): a Gaussian squashed by tanh and scaled to the action bounds."""
 
+    # Buffers (register_buffer below): nn.Module's attribute lookup alone types them loosely.
+    scale: torch.Tensor
+    bias: torch.Tensor
+
     def __init__(
         self,
         obs_dim: int,

@@ -94,6 +94,7 @@ def build_curve(
     bands = [band(v, bounds) for v in values]
     summaries = [summarize(r) for r in run_dirs]
     walls = [s.wall_time_s for s in summaries if s.wall_time_s]
+    budget = max(s.budget_updates or s.updates for s in summaries)
     return Curve(
         label=label,
         metric=metric,
@@ -103,9 +104,7 @@ def build_curve(
         low=[b[1] for b in bands],
         high=[b[2] for b in bands],
         seeds_at=[len(v) for v in values],
-        budget_updates=min(
-            max(s.budget_updates or s.updates for s in summaries), until or math.inf
-        ),
+        budget_updates=min(budget, until) if until else budget,
         wall_time_s=statistics.fmean(walls) if walls else math.nan,
     )
 

@@ -25,7 +25,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import matplotlib
@@ -38,6 +38,7 @@ from matplotlib.patches import Patch
 
 import pabal.env
 from pabal.env import SumoError
+from pabal.env.merge_env import base_env
 from pabal.env.render import EGO_COLOR
 from pabal.experiments.animation import write_animations
 from pabal.experiments.methods import SHIELD_LOOKAHEAD
@@ -167,8 +168,9 @@ def shield_words(lam: float | None, lookahead: tuple[float, ...]) -> str:
 @dataclass(frozen=True)
 class Episode:
     trace: list[StepRecord]
-    frames: list[tuple[float, np.ndarray]]  # (t, top-down image) every FRAME_EVERY steps
-    images: list[np.ndarray]  # the top-down image each action was chosen in
+    # Images are None unless the env renders "rgb_array" (sumo-gui's, "human", are not kept).
+    frames: list[tuple[float, np.ndarray | None]]  # (t, top-down image) every FRAME_EVERY steps
+    images: list[np.ndarray | None]  # the top-down image each action was chosen in
     info: dict[str, Any]  # the last step's
 
 
@@ -188,16 +190,19 @@ def run_demo(
     env = gym.make(pabal.env.ENV_ID, **_env_kwargs(policy.trained, density))
     try:
         episode = drive(env, policy_driver(policy, env, lam, lookahead), seed)
-        fleet = [(t.name, t.color) for t in env.unwrapped.fleet]
+        fleet = [(t.name, t.color) for t in base_env(env).fleet]
     finally:
         env.close()
     out_dir.mkdir(parents=True, exist_ok=True)
     result = _result(episode, density, seed, lam, lookahead, out_dir)
     title = _title(result)
-    plot_snapshots(pick_frames(episode.frames, SNAPSHOTS), fleet, title, result.snapshots_png)
+    # Rendered as "rgb_array" (_env_kwargs): every frame is an image.
+    frames = cast(list[tuple[float, np.ndarray]], episode.frames)
+    images = cast(list[np.ndarray], episode.images)
+    plot_snapshots(pick_frames(frames, SNAPSHOTS), fleet, title, result.snapshots_png)
     plot_states(result.trace, result.final_state, title, result.states_png)
     result.animation_gif.with_suffix(".mp4").unlink(missing_ok=True)  # not from an older run
-    write_animations(episode.images, result.trace, title, result.animation_gif)
+    write_animations(images, result.trace, title, result.animation_gif)
     _write_json(result, policy, episode.info["distance"])
     return result
 
@@ -210,7 +215,7 @@ def policy_driver(
     shield = None
     if lam is not None:
         shield = SafetyShield(lam=lam, footprint=True, lookahead=lookahead)
-    return PolicyDriver(policy, shield, env.unwrapped.controls)
+    return PolicyDriver(policy, shield, base_env(env).controls)
 
 
 def _result(
@@ -250,7 +255,7 @@ def _env_kwargs(trained: dict[str, Any], density: str) -> dict[str, Any]:
 
 
 def _check_fits(policy: PolicyFile, env: gym.Env) -> None:
-    want = env.observation_space.shape[0]
+    want = cast(gym.spaces.Box, env.observation_space).shape[0]  # the merge env's, a box
     if not policy.fits(want):
         raise DemoError(
             f"{policy.path}: the policy takes {policy.obs_dim} observations, "
@@ -261,26 +266,33 @@ def _check_fits(policy: PolicyFile, env: gym.Env) -> None:
 def drive(env: gym.Env, driver: Driver, seed: int) -> Episode:
     """One episode of `env` (rendering) reset with `seed`, recorded step by step."""
     obs, info = env.reset(seed=seed)
-    image = env.render()
-    frames, images = [(0.0, image)], []
+    base = base_env(env)
+    image = _render(env)
+    frames: list[tuple[float, np.ndarray | None]] = [(0.0, image)]
+    images: list[np.ndarray | None] = []
     trace: list[StepRecord] = []
     done = False
     driver.reset()
     while not done:
         images.append(image)  # the scene the action is chosen in
-        world = env.unwrapped.world()
+        world = base.world()
         decision = driver.act(obs, world)
         low, high = world.reachable or (ACTION_LOW, ACTION_HIGH)
         applied = np.clip(decision.action, low, high)  # as the env does
         proposed = decision.action if decision.proposed is None else decision.proposed
         trace.append(_record(info, proposed, applied, decision.status))
-        action = env.unwrapped.command(decision.action).astype(np.float32)
+        action = base.command(decision.action).astype(np.float32)
         obs, _, terminated, truncated, info = env.step(action)
         done = terminated or truncated
-        image = env.render()
+        image = _render(env)
         if done or len(trace) % FRAME_EVERY == 0:
             frames.append((round(info["sim_time"], 6), image))
     return Episode(trace, frames, images, info)
+
+
+def _render(env: gym.Env) -> np.ndarray | None:
+    """The merge env's rendering: its top-down image under "rgb_array", else None."""
+    return cast("np.ndarray | None", env.render())
 
 
 def _record(

@@ -71,7 +71,7 @@ def make_settings(
     unknown = [m for m in methods if m not in BY_NAME]
     if unknown:
         raise EvalError(f"unknown method {unknown[0]!r}; choose from {', '.join(BY_NAME)}")
-    variants = sorted({BY_NAME[m].policy for m in methods} - {None})
+    variants = sorted({p for m in methods if (p := BY_NAME[m].policy) is not None})
     try:  # a path that exists, or a bundled policy by name
         policies = {v: find_policy(policies[v]) for v in variants}
     except InputError as exc:
@@ -288,7 +288,7 @@ def _collect(results: Iterator[dict[str, Any]], log: TrialLog, progress: Any) ->
 def summaries(settings: EvalSettings, log: TrialLog, trials: int) -> list[MethodSummary]:
     """One summary per method over its first `trials` scenes."""
     last = settings.seed + trials
-    by_method = {m: [] for m in settings.methods}
+    by_method: dict[str, list[TrialResult]] = {m: [] for m in settings.methods}
     for r in log.results:
         if r.method in by_method and settings.seed <= r.seed < last:
             by_method[r.method].append(r)

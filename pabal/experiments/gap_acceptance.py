@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from pabal.env.geometry import lane_of, ramp_coords, wrap_angle
+from pabal.env.merge_env import base_env
 from pabal.env.network import RoadGeometry
 from pabal.env.observation import SENSING_RANGE
 from pabal.shield.dynamics import ACTION_HIGH, ACTION_LOW, BicycleParams
@@ -165,7 +166,7 @@ class GapAcceptanceDemonstrator:
             self.controller.reset()
 
     def act(self, env: gym.Env, obs: np.ndarray) -> np.ndarray:
-        merge_env = env.unwrapped
+        merge_env = base_env(env)
         if self.controller is None or self.controller.geometry is not merge_env.geometry:
             self.controller = GapAcceptanceController(merge_env.geometry)
         return self.controller.act(merge_env.world()).astype(np.float32)

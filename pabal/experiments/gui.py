@@ -15,6 +15,7 @@ from typing import Any
 import gymnasium as gym
 
 import pabal.env
+from pabal.env.merge_env import base_env
 from pabal.experiments.demo import DT, drive
 from pabal.experiments.trials import Driver
 
@@ -50,7 +51,7 @@ def watch(
         episode = drive(env, make_driver(env), seed)
         if screenshot is not None:
             screenshot.parent.mkdir(parents=True, exist_ok=True)
-            env.unwrapped.screenshot(screenshot.resolve())
+            base_env(env).screenshot(screenshot.resolve())
     finally:
         env.close()
     trace = episode.trace

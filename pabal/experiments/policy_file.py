@@ -15,7 +15,7 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -49,7 +49,7 @@ class PolicyFile:
 
     @property
     def obs_dim(self) -> int:
-        return self.policy.net[0].in_features
+        return cast(torch.nn.Linear, self.policy.net[0]).in_features  # an mlp's first layer
 
     def fits(self, obs_dim: int) -> bool:
         """Whether the policy can drive an env with `obs_dim` observations: the same size, or a

@@ -14,9 +14,10 @@ import hashlib
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
+import numpy as np
 
 import pabal.env
 from pabal.env import SumoError
@@ -128,7 +129,8 @@ def replay(eval_dir: Path, method: str, index: int, out_dir: Path) -> Replay:
         f"{BY_NAME[method].label}, trial {index} (seed {rec.trial.seed}, {rec.density}): "
         f"{outcome} at t = {len(episode.trace) * 0.1:.1f} s"
     )
-    files = write_animations(episode.images, episode.trace, title, gif)
+    images = cast(list[np.ndarray], episode.images)  # rendered as "rgb_array": all images
+    files = write_animations(images, episode.trace, title, gif)
     interventions = sum(s.intervened for s in episode.trace)
     return Replay(rec.trial, outcome, len(episode.trace), interventions, files)
 

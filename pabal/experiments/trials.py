@@ -9,12 +9,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import gymnasium as gym
 import numpy as np
 
-from pabal.env.merge_env import OnRampMergeEnv
+from pabal.env.merge_env import base_env
 from pabal.experiments.gap_acceptance import GapAcceptanceController
 from pabal.experiments.policy_file import PolicyFile
 from pabal.shield import SafetyShield, Status
@@ -104,7 +104,7 @@ class TrialResult:
 
 def run_trial(env: gym.Env, driver: Driver, method: str, seed: int) -> TrialResult:
     """Drive one episode of `env` reset with `seed` (the same scene for every method)."""
-    base: OnRampMergeEnv = env.unwrapped
+    base = base_env(env)
     obs, info = env.reset(seed=seed)
     driver.reset()
     accels, headings = [], [float(info["ego_state"][2])]
@@ -137,7 +137,8 @@ def run_trial(env: gym.Env, driver: Driver, method: str, seed: int) -> TrialResu
 
 
 def _accel_bounds(env: gym.Env) -> tuple[float, float]:
-    return float(env.action_space.low[0]), float(env.action_space.high[0])
+    space = cast(gym.spaces.Box, env.action_space)  # the merge env's, a box
+    return float(space.low[0]), float(space.high[0])
 
 
 def _mean_abs_rate(values: list[float], dt: float) -> float:

@@ -351,7 +351,7 @@ class _Record:
     """One process's recent heartbeats, and the counts of its earlier lives."""
 
     beats: deque[tuple[float, Heartbeat]] = field(default_factory=deque)
-    carried: Counter[str] = field(default_factory=Counter)
+    carried: dict[str, float] = field(default_factory=dict)
 
     @property
     def last(self) -> Heartbeat:
@@ -360,7 +360,7 @@ class _Record:
     def add(self, hb: Heartbeat, at: float) -> None:
         if self.beats and _restarted(self.last, hb):
             for name in LIFETIME:
-                self.carried[name] += self.last.counters.get(name, 0.0)
+                self.carried[name] = self.carried.get(name, 0) + self.last.counters.get(name, 0.0)
             self.beats.clear()
         self.beats.append((at, hb))
         while len(self.beats) > 2 and self.beats[0][0] < at - RATE_WINDOW_S:
@@ -486,6 +486,7 @@ class Tracker:
         rates = rec.rates() if state == "alive" else {}  # a late process's rate is stale
         dropped, rejected = transport_losses(c)
         capacity = c.get("buffer_capacity", 0.0)
+        carried = rec.carried
         return ProcessView(
             role,
             index,
@@ -501,8 +502,8 @@ class Tracker:
             weight_version=version,
             lag=lag,
             buffer_fill=c["buffer_fill"] / capacity if capacity > 0 else None,
-            env_steps=rec.carried["env_steps"] + c["env_steps"] if "env_steps" in c else None,
-            episodes=rec.carried["episodes"] + c["episodes"] if "episodes" in c else None,
+            env_steps=carried.get("env_steps", 0) + c["env_steps"] if "env_steps" in c else None,
+            episodes=carried.get("episodes", 0) + c["episodes"] if "episodes" in c else None,
             queue=queue_depth(c),
             dropped=dropped,
             rejected=rejected,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import gymnasium as gym
 import numpy as np
@@ -69,12 +69,13 @@ class ActorRole:
         self._episode_length = 0
         self.last_return: float | None = None
         self.copy = PolicyCopy(policy, transport)
+        self._obs: np.ndarray  # the current observation, from _start_episode on
         self._start_episode(seed)
 
     def select_action(self, obs: np.ndarray) -> np.ndarray:
         """During the warm-up: uniform random, or the demonstrator's; otherwise (and during a
         "policy" warm-up) a sample of pi(.|s)."""
-        space = self.env.action_space
+        space = cast(gym.spaces.Box, self.env.action_space)  # as the policy's (builder.space_dims)
         warming_up = self.env_steps < self.warmup_steps or self.version < 0
         if warming_up and self.demonstrator is not None:
             return np.asarray(self.demonstrator.act(self.env, obs), np.float32)
@@ -130,7 +131,8 @@ class ActorRole:
                 raise
             self._recover(exc)
             return True
-        self.observe(action, np.asarray(next_obs, np.float32), reward, terminated, truncated, info)
+        obs = np.asarray(next_obs, np.float32)
+        self.observe(action, obs, float(reward), terminated, truncated, info)
         return True
 
     def _recover(self, exc: Exception) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -145,7 +146,8 @@ class EvaluatorRole:
 
     def _run_episode(self, seed: int) -> tuple[float, str]:
         obs, _ = self.env.reset(seed=seed)
-        total, done, info = 0.0, False, {}
+        total, done = 0.0, False
+        info: dict[str, Any] = {}
         while not done:
             with torch.no_grad():
                 obs_t = torch.as_tensor(np.asarray(obs, np.float32))[None]

@@ -91,7 +91,7 @@ class LearnerRole:
         self.update()
         if self.spare or self.model.version < 0:  # never on weights of unknown version
             return False
-        round_ = self._sync_round() if self.plan else self._async_round()
+        round_ = self._sync_round(self.plan) if self.plan else self._async_round()
         if round_ is None:
             self.waiting += 1
             return False
@@ -105,15 +105,15 @@ class LearnerRole:
         self._sent(round_)
         return True
 
-    def _sync_round(self) -> int | None:
+    def _sync_round(self, plan: RoundPlan) -> int | None:
         """This learner's next round, if the weights it holds may compute it; None: wait."""
         incarnation, after = self._next_round
         after = after if incarnation == self.model.incarnation else 0
-        round_ = self.plan.next_round(self.index, after, self.model.version)
+        round_ = plan.next_round(self.index, after, self.model.version)
         if self.shares_model:  # its shares reach the owner by reference: none is ever lost
             return round_ if round_ == self.model.version else None
         if round_ is None and self._pace_expired():  # resend: a share may have been lost
-            round_ = self.plan.newest_round(self.index, self.model.version)
+            round_ = plan.newest_round(self.index, self.model.version)
         return round_
 
     def _async_round(self) -> int | None:

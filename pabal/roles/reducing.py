@@ -228,6 +228,7 @@ class ReducingLearnerRole:
         if self.coordinator is not None:
             self.coordinator.poll()
         reform = self.coordinator is not None and self.coordinator.newcomers(self.members)
+        applied: bool | None
         if len(self.members) == 1:
             applied = batch is not None and self._apply_own(batch)
             self._reform_requested = reform

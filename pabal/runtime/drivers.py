@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import torch
 
@@ -356,7 +356,7 @@ class OwnerDriver:
 
     def counters(self) -> dict[str, float]:
         r = self.role
-        values = {
+        values: dict[str, float] = {
             "updates": r.version,
             "weight_version": r.version,
             "stale_dropped": r.stale_dropped,
@@ -574,8 +574,10 @@ def host(
                     LearnerDriver(cfg, index, transport, owner_model=owner.model, clock=clock)
                 )
             continue
-        drivers.append(make_driver(cfg, role, index, transport, restarts, clock))
-        owner = drivers[-1] if role == "owner" else owner
+        driver = make_driver(cfg, role, index, transport, restarts, clock)
+        drivers.append(driver)
+        if role == "owner":
+            owner = cast(OwnerDriver, driver)  # make_driver's driver for "owner"
     if owner is not None:
         owner.adopt({r: d for (r, _), d in zip(procs, drivers, strict=True) if d is not owner})
     return drivers

@@ -59,9 +59,10 @@ class Liveness:
         if self._heard_at is None or now - self._heard_at > LINK_QUIET_S:
             return None  # nothing heard at all: not this process's fault
         beat = self._beats.get(name)
-        this_life = beat is not None and beat.pid == pid
-        starting = not this_life or beat.state == "starting"
-        since = max(beat.at if this_life else started_at, started_at, self._link_back_at)
+        this_life = beat if beat is not None and beat.pid == pid else None
+        starting = this_life is None or this_life.state == "starting"
+        heard = this_life.at if this_life is not None else started_at
+        since = max(heard, started_at, self._link_back_at)
         limit = self.startup_timeout_s if starting else self.timeout_s
         silent = now - since
         return silent if silent > limit else None

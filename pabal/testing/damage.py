@@ -29,7 +29,10 @@ def flip_byte(path: Path) -> None:
 
 
 def _write_index(data: bytes) -> Callable[[Path], None]:
-    return lambda directory: (directory / INDEX).write_bytes(data)
+    def write(directory: Path) -> None:
+        (directory / INDEX).write_bytes(data)
+
+    return write
 
 
 def _truncate_index(directory: Path) -> None:

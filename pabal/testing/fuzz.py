@@ -240,7 +240,7 @@ class Fuzzer:
             shape = tuple(int(d) for d in self.rng.integers(0, 5, int(self.rng.integers(4))))
             dtype = np.dtype(self.pick(sorted(ALLOWED_DTYPES)))
         scale = float(np.std(original)) if original is not None and original.size else 1.0
-        values = self.rng.normal(0, (scale or 1.0) * self.pick([1.0, 1e3]), shape)
+        values: np.ndarray = self.rng.normal(0, (scale or 1.0) * self.pick([1.0, 1e3]), shape)
         if dtype.kind == "b":
             values = values > 0
         elif dtype.kind != "f":

@@ -413,7 +413,8 @@ def rss_growth(samples: list[RssSample]) -> dict[tuple[str, str], tuple[float, f
 def counter_went_back(beats: list[Beat]) -> list[str]:
     """The owner's updates never fall within one life (a new life starts from its checkpoint,
     which the faults check)."""
-    found, last = [], {}
+    found: list[str] = []
+    last: dict[int, int] = {}
     for b in beats:
         updates = int(b.counters.get("updates", 0))
         if updates < last.get(b.pid, 0):

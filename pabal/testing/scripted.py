@@ -9,10 +9,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from pabal.env.merge_env import base_env
 from pabal.env.network import RoadGeometry
 from pabal.experiments.gap_acceptance import (
     TARGET_LANE,
@@ -101,13 +103,14 @@ def drive(env: gym.Env, driver: Driver, seed: int, gamma: float = 0.99) -> Drive
     """One episode of `driver` on scene `seed`, with its discounted return."""
     env.reset(seed=seed)
     driver.reset()
-    base = env.unwrapped
-    discounted, total, weight, steps, info, done = 0.0, 0.0, 1.0, 0, {}, False
+    base = base_env(env)
+    discounted, total, weight, steps, done = 0.0, 0.0, 1.0, 0, False
+    info: dict[str, Any] = {}
     while not done:
         action = driver.act(base.world()).astype(np.float32)
         _, reward, terminated, truncated, info = env.step(action)
-        discounted += weight * reward
-        total += reward
+        discounted += weight * float(reward)
+        total += float(reward)
         weight *= gamma
         steps += 1
         done = terminated or truncated
@@ -132,7 +135,7 @@ def ranking(
     env = gym.make("pabal/OnRampMerge-v0", density=density, reading=reading, safety_reward=safety)
     try:
         out = {}
-        for name, make in drivers(env.unwrapped.geometry).items():
+        for name, make in drivers(base_env(env).geometry).items():
             runs = [drive(env, make(), seed) for seed in scenes]
             hits = [r.discounted for r in runs if r.outcome == INTENDED[name]]
             out[name] = (float(np.mean(hits)) if hits else float("nan"), len(hits))

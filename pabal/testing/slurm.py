@@ -27,6 +27,7 @@ import tempfile
 import time
 import uuid
 from pathlib import Path
+from typing import cast
 
 from pabal.testing.netns import Namespaces, NetnsUnavailable
 
@@ -170,7 +171,8 @@ class LocalSlurm:
         deadline = time.monotonic() + timeout_s
         states = ""
         while time.monotonic() < deadline:
-            dead = [d.args for d in self.daemons if d.poll() is not None]
+            # Each daemon started from an argv list (_daemon).
+            dead = [cast(list[str], d.args) for d in self.daemons if d.poll() is not None]
             if dead:
                 raise SlurmUnavailable(f"a Slurm daemon exited at start: {dead[0][-1]}")
             done = self.command(["sinfo", "-h", "-N", "-o", "%N %T"], check=False)

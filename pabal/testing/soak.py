@@ -213,7 +213,10 @@ def counter_problems(beats: list[Beat], kills: list[Kill]) -> list[str]:
             continue  # the role is not built yet, so there is no counter
         pid, updates = beat.hb.pid, int(beat.hb.counters.get("updates", 0))
         # A life killed here continues from its checkpoint; any other drop is a regression.
-        floor = last if pid == last_pid or last_pid not in left else left[last_pid]
+        if last_pid is not None and pid != last_pid and last_pid in left:
+            floor = left[last_pid]
+        else:
+            floor = last
         if updates < floor:
             found.append(f"owner pid {pid}: updates {updates} below {floor}")
         last_pid, last = pid, updates

@@ -43,8 +43,8 @@ def grants(identity: str) -> dict[Channel, tuple[tuple[str, str], ...]]:
     roles = {identity, *HOSTS.get(identity, ())}
     out: dict[Channel, tuple[tuple[str, str], ...]] = {}
     for channel, spec in CHANNELS.items():
-        sends, hears = roles & set(spec.senders), roles & set(spec.receivers)
-        hears = hears or (identity in OBSERVERS and spec.reply is None)
+        sends = roles & set(spec.senders)
+        hears = bool(roles & set(spec.receivers)) or (identity in OBSERVERS and spec.reply is None)
         pairs: tuple[tuple[str, str], ...] = ()
         if sends:
             pairs += ASK if spec.reply else PUBLISH

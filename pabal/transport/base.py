@@ -15,7 +15,7 @@ from pabal.transport.channels import Channel
 
 __all__ = ["Channel", "Subscription", "Transport"]
 
-M = TypeVar("M", covariant=True)
+M = TypeVar("M")
 
 
 class Subscription(Protocol[M]):

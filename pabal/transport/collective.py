@@ -89,7 +89,8 @@ class GlooCollective:
             store = self._own_store or dist.TCPStore(
                 LOOPBACK, port, is_master=False, timeout=self.timeout, wait_for_workers=False
             )
-            options = dist.ProcessGroupGloo._Options()
+            # torch's stubs name it Options; at run time that is Backend.Options, this _Options.
+            options = dist.ProcessGroupGloo._Options()  # type: ignore[attr-defined]
             options._devices = [dist.ProcessGroupGloo.create_device(hostname=LOOPBACK)]
             options._timeout = self.timeout
             self._group = dist.ProcessGroupGloo(

@@ -21,7 +21,7 @@ import sys
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import zenoh
@@ -63,8 +63,8 @@ def tls_settings(tls: TlsConfig, identity: str, listen: bool = False) -> dict[st
 
 def session_config(
     mode: str,
-    connect: list[str] = (),
-    listen: list[str] = (),
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
     connect_timeout_ms: int = 30_000,
     tls: dict[str, Any] | None = None,
     access_control: dict[str, Any] | None = None,
@@ -134,7 +134,7 @@ class ZenohSubscription:
     def drain(self, limit: int | None = None) -> list[Any]:
         """Decode what has arrived. Keep-last channels return only their newest messages, but
         decode every payload first, so that each malformed one is counted."""
-        out = []
+        out: list[Any] = []
         while limit is None or len(out) < limit:
             popped = self._pop()
             if popped is None:
@@ -235,14 +235,15 @@ class ZenohTransport:
         """Count a message that must not be lost but goes nowhere: its key had subscribers,
         and none is reachable now (the link to the router is down, or they all went away).
         A new publisher reports no match until the router answers, so it is not counted."""
-        if publisher.matching_status.matching:
+        # zenoh's stubs type matching_status as bool; it is a MatchingStatus.
+        if publisher.matching_status.matching:  # type: ignore[attr-defined]
             self._matched.add(key_expr)
         elif key_expr in self._matched:
             self._counts[f"unrouted/{channel.value}"] += 1
 
     def wanted(self, channel: Channel, index: int | None = None) -> bool:
         publisher = self._publisher(keys.key(self.run, channel, index), channel)
-        return bool(publisher.matching_status.matching)
+        return bool(publisher.matching_status.matching)  # type: ignore[attr-defined]  # as above
 
     def _publisher(self, key_expr: str, channel: Channel) -> zenoh.Publisher:
         pub = self._publishers.get(key_expr)
@@ -322,6 +323,8 @@ class ZenohTransport:
                     continue
                 try:
                     expected = CHANNELS[channel].reply
+                    if expected is None:
+                        raise ValueError(f"{channel.value} is not a request channel")
                     data = reply.ok.payload.to_bytes()
                     self._counts[BYTES_IN] += len(data)
                     body = decode(data, expected, self.run).body
