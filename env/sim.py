@@ -8,11 +8,13 @@ labelled and can run side by side, and TraCI is the only way to drive sumo-gui.
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import itertools
 import os
 import threading
 import weakref
+from importlib import metadata
 from typing import Any
 
 from pabal.env.network import sumo_home
@@ -28,6 +30,25 @@ class SumoError(RuntimeError):
     """SUMO failed or was misused; the message says what to do."""
 
 
+@functools.cache
+def check_one_release() -> None:
+    """libsumo and eclipse-sumo (the sumo and netconvert binaries) must be one SUMO release:
+    two releases simulate the same scene differently, so the evaluator's TraCI env would
+    disagree with the actors' libsumo env without a word."""
+    try:
+        ours = {name: metadata.version(name) for name in ("libsumo", "eclipse-sumo")}
+    except metadata.PackageNotFoundError:
+        return  # a SUMO installed otherwise (SUMO_HOME): nothing to compare
+    releases = {".".join(v.split(".")[:2]) for v in ours.values()}
+    if len(releases) > 1:
+        found = ", ".join(f"{name} {v}" for name, v in ours.items())
+        raise SumoError(
+            f"{found}: two SUMO releases, which simulate differently; install one release of "
+            f"both, e.g. pip install 'libsumo=={ours['libsumo']}' "
+            f"'eclipse-sumo=={ours['libsumo']}'"
+        )
+
+
 class SumoSession:
     """One SUMO simulation. `api` exposes the TraCI domains (`api.vehicle`, `api.simulation`...)
     identically for both backends."""
@@ -37,6 +58,7 @@ class SumoSession:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if gui and backend != "traci":
             raise ValueError("sumo-gui runs only with backend='traci'")
+        check_one_release()
         self.backend = backend
         self.name = f"pabal-{os.getpid()}-{next(_labels)}"
         binary = str(sumo_home() / "bin" / ("sumo-gui" if gui else "sumo"))
