@@ -93,12 +93,26 @@ def save_checkpoint(directory: Path, updates: int, state: dict[str, Any], keep: 
 
 def save_best(directory: Path, state: dict[str, Any]) -> Path:
     """Replace `best.pt` atomically, with its digest (a crash leaves the previous best whole)."""
-    path = directory / BEST
+    return save_verified(directory / BEST, state)
+
+
+def save_verified(path: Path, state: dict[str, Any]) -> Path:
+    """Replace `path` atomically with `state` (tensors and plain containers), its digest
+    beside it: a crash leaves the previous file whole."""
     try:
         _save_atomic(path, state)
     except OSError as exc:
         raise CheckpointError(f"cannot write {path} ({exc.strerror or exc})") from None
     return path
+
+
+def load_verified(path: Path) -> dict[str, Any]:
+    """A file `save_verified` wrote, checked against its digest and loaded in full."""
+    recorded = _read_digest(path)
+    try:
+        return _verify(path, set() if recorded is None else {recorded})[0]
+    except CheckpointError as exc:
+        raise CheckpointError(f"{path}: {exc}") from None
 
 
 def _save_atomic(path: Path, state: dict[str, Any]) -> str:
@@ -128,11 +142,7 @@ def load_best(directory: Path) -> dict[str, Any]:
     path = directory / BEST
     if not path.exists():
         raise CheckpointError(f"{path}: no best policy yet (written at an evaluation)")
-    recorded = _read_digest(path)
-    try:
-        return _verify(path, set() if recorded is None else {recorded})[0]
-    except CheckpointError as exc:
-        raise CheckpointError(f"{path}: {exc}") from None
+    return load_verified(path)
 
 
 def load_latest(directory: Path) -> dict[str, Any]:

@@ -183,6 +183,14 @@ class BufferConfig(Strict):
         "SampleToInsertRatio; 256 is one update per env step at batch 256); `null` turns the "
         "limiter off",
     )
+    save_interval_s: float | None = Field(
+        default=300.0,
+        gt=0,
+        description="seconds between saves of each buffer's transitions to "
+        "`replay/buffer-<i>.pt` in its node's run directory (and on every stop), which a "
+        "restarted buffer process or a resumed run reads back instead of refilling from "
+        "nothing (`pabal/runtime/replay_store.py`); `null`: never saved",
+    )
     ratio_tolerance: float = Field(
         default=25_600.0,
         gt=0,

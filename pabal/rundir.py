@@ -6,6 +6,8 @@ runs/<name>/events.jsonl    what happened (start, evaluations, restarts, stop), 
                             per line: {"time": unix seconds, "event": kind, **fields}
 runs/<name>/train.log       the same events as lines for people (`EVENT_LINES`)
 runs/<name>/checkpoints/    atomic checkpoints and latest.json
+runs/<name>/replay/         each buffer's transitions (buffer-<i>.pt, verified as checkpoints
+                            are; pabal/runtime/replay_store.py), on every node with a buffer
 runs/<name>/tb/             TensorBoard events, when tensorboard is installed: each metric by
                             updates, and by env steps under by_env_steps/
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +25,8 @@ from typing import Any
 from pabal.checkpoint import INDEX
 from pabal.config import ConfigError, TrainConfig, dump_config, load_config
 from pabal.inputs import read_bytes
+
+REPLAY_DIR = "replay"  # each buffer's transitions (pabal/runtime/replay_store.py)
 
 # Every event a run records and its line in train.log; the fields are the placeholders.
 EVENT_LINES: dict[str, str] = {
@@ -116,6 +121,8 @@ class RunDir:
                 f"run.name: {root} already holds a run; pass --resume to continue it, --fresh "
                 "to start it over, or pick another run.name"
             )
+        if not resume:  # a fresh run: transitions a stopped one left here are not its own
+            shutil.rmtree(root / REPLAY_DIR, ignore_errors=True)
         self.started = time.time()
         try:  # held open for the run
             self._metrics = open(root / "metrics.csv", "a", newline="")  # noqa: SIM115

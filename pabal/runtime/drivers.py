@@ -20,6 +20,7 @@ from pabal.messages import EvalMessage, FlowMessage
 from pabal.roles.evaluator import Evaluation
 from pabal.roles.reducing import GroupCoordinator, reduced_numel
 from pabal.runtime.clock import WALL_CLOCK, Clock
+from pabal.runtime.replay_store import env_key, replay_path, restore_replay, save_replay
 from pabal.transport.base import Channel, Subscription, Transport
 from pabal.transport.collective import Collective, GlooCollective, SoloCollective, StoreHost
 
@@ -157,11 +158,32 @@ class BufferDriver:
         self._said: tuple[int, float] | None = None  # (credit, when) last published
         # A new message is worth sending once every actor could send another chunk.
         self._regrant = cfg.topology.actors * cfg.actor.chunk_size
+        self._store = replay_path(cfg, index)
+        self._store_key = env_key(cfg)
+        self._save_every = cfg.buffer.save_interval_s
+        self._saved_at = clock()
+        self.save_errors = 0
+        if self._save_every is not None:
+            said = restore_replay(self._store, self.role, self._store_key)
+            if said is not None:
+                print(f"buffer {index}: {said}", flush=True)
 
     def step(self) -> bool:
         did = self.role.step()
         self._publish_flow()
+        if self._save_every is not None and self.clock() - self._saved_at >= self._save_every:
+            self.save_replay()
         return did
+
+    def save_replay(self) -> None:
+        """Write the transitions; a failure (full disk) is counted and said, and the buffer
+        goes on serving."""
+        self._saved_at = self.clock()
+        try:
+            save_replay(self._store, self.role, self._store_key)
+        except CheckpointError as exc:
+            self.save_errors += 1
+            print(f"buffer {self.index}: error: {exc}", flush=True)
 
     def _publish_flow(self) -> None:
         """Tell actors how much to send: at once when the credit runs out or has grown by a
@@ -186,17 +208,19 @@ class BufferDriver:
             "sampled": r.sampled,
             "refused": r.refused,
             "accepting": float(r.insert_credit() > 0),
+            "replay_save_errors": self.save_errors,
         }
 
     def save(self) -> dict[str, Any]:
-        """The sampling RNG; the transitions are not kept: the buffer refills to min_fill."""
+        """The sampling RNG (the transitions have a file of their own: `replay_store`)."""
         return {"rng": self.role.rng.bit_generator.state}
 
     def restore(self, state: dict[str, Any]) -> None:
         self.role.rng.bit_generator.state = state["rng"]
 
     def finish(self, final: bool) -> None:
-        return None
+        if self._save_every is not None:
+            self.save_replay()
 
 
 class LearnerState:

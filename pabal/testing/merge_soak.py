@@ -62,7 +62,8 @@ SUBNETS = {"faulted": "10.214.0", "clean": "10.215.0"}
 PROCS = ("owner:0", "evaluator:0", "buffer:0", "learner:0", "actor:0", "actor:1")
 FAULTS = ("kill", "stop", "router", "link", "resume")
 RSS_INTERVAL_S = 30.0
-SETTLE_S = 120.0  # RSS growth counts from this long into a process's life (start-up is over)
+# RSS growth counts from this long into a life: start-up and the first evaluation are over.
+SETTLE_S = 300.0
 RSS_GOAL_MB = 50.0
 
 

@@ -77,7 +77,7 @@ def test_a_router_kill_and_a_corrupted_resume_recover(tmp_path: Path) -> None:
     if os.geteuid() != 0:
         pytest.skip("network namespaces need root")
     base = tiny_cluster("x", "tcp/127.0.0.1:1", 1_000_000, eval={"interval_updates": 500})
-    base["buffer"].update(samples_per_insert=1, ratio_tolerance=3200)
+    base["buffer"].update(samples_per_insert=1, ratio_tolerance=3200, save_interval_s=5.0)
     del base["cluster"]
     config = tmp_path / "pendulum.yaml"
     config.write_text(yaml.safe_dump(base))
@@ -95,3 +95,6 @@ def test_a_router_kill_and_a_corrupted_resume_recover(tmp_path: Path) -> None:
         assert fault["recovered_s"] is not None and fault["training_s"] is not None, fault
     # The newest checkpoint was corrupted: the run went back to the one before it.
     assert faults["resume"]["lost"] > 100
+    # and the buffer to the transitions it saved last, instead of an empty replay.
+    log = tmp_path / "soak" / "faulted" / ms.NODES[0] / ms.RUN / "logs" / "buffer-0.log"
+    assert "buffer 0: restored" in log.read_text()
