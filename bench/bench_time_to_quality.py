@@ -236,7 +236,7 @@ def main() -> None:
     if args.peers == "sb3":
         curves["Stable-Baselines3 SAC"] = train_sb3(cfg, args.minutes, args.eval_interval, args.out)
     for topology in args.pabal or ["single"]:
-        label = "PABAL" if topology == "single" else f"PABAL {topology}"
+        label = f"PABAL {topology}"
         curves[label] = train_pabal(
             args.config, args.minutes, args.eval_interval, args.out, topology
         )

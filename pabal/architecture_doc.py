@@ -9,13 +9,13 @@ prints the table, `--write` puts it between the markers.
 
 from __future__ import annotations
 
-import argparse
 import inspect
 import re
 import sys
 from functools import partial
 from pathlib import Path
 
+from pabal import generated_docs
 from pabal.config import ROLES
 from pabal.transport import keys
 from pabal.transport.channels import CHANNELS, Channel, ChannelSpec
@@ -136,31 +136,14 @@ def current(page: str) -> str:
     return page.split(BEGIN, 1)[1].split(END, 1)[0].removeprefix("\n")
 
 
+def write(path: Path) -> str:
+    path.write_text(splice(path.read_text(), render()))
+    return f"wrote the channel table of {path}"
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m pabal.architecture_doc",
-        description="Print the channel table rendered from pabal/transport/channels.py.",
-    )
-    parser.add_argument(
-        "--write",
-        nargs="?",
-        const=OUT,
-        type=Path,
-        metavar="PATH",
-        help=f"put it between the markers of PATH (default {OUT}) instead of printing it",
-    )
-    args = parser.parse_args(argv)
-    table = render()
-    if args.write is None:
-        sys.stdout.write(table)
-        return 0
-    try:
-        args.write.write_text(splice(args.write.read_text(), table))
-    except (OSError, StaleMarkers) as exc:
-        print(f"python -m pabal.architecture_doc: error: {args.write}: {exc}", file=sys.stderr)
-        return 2
-    print(f"wrote the channel table of {args.write}")
-    return 0
+    what = "the channel table rendered from pabal/transport/channels.py"
+    return generated_docs.main("pabal.architecture_doc", what, OUT, write, render, argv)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,6 @@ files) is a section of its own. `python -m pabal.config_reference` prints the re
 
 from __future__ import annotations
 
-import argparse
 import inspect
 import sys
 import textwrap
@@ -22,6 +21,7 @@ from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 from pydantic_core import to_jsonable_python
 
+from pabal import generated_docs
 from pabal.config import TrainConfig
 
 OUT = Path("docs/configuration.md")
@@ -149,27 +149,14 @@ def render(root: type[BaseModel] = TrainConfig) -> str:
     return "\n".join(parts)
 
 
+def write(path: Path) -> str:
+    path.write_text(render())
+    return f"wrote {path}"
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m pabal.config_reference",
-        description="Print the configuration reference rendered from pabal/config.py.",
-    )
-    parser.add_argument(
-        "--write",
-        nargs="?",
-        const=OUT,
-        type=Path,
-        metavar="PATH",
-        help=f"write it to PATH (default {OUT}) instead of printing it",
-    )
-    args = parser.parse_args(argv)
-    text = render()
-    if args.write is None:
-        sys.stdout.write(text)
-    else:
-        args.write.write_text(text)
-        print(f"wrote {args.write}")
-    return 0
+    what = "the configuration reference rendered from pabal/config.py"
+    return generated_docs.main("pabal.config_reference", what, OUT, write, render, argv)
 
 
 if __name__ == "__main__":
