@@ -51,8 +51,8 @@ EVENT_LINES: dict[str, str] = {
         "here): the others stand by to replace a lost one"
     ),
     "spares": (
-        "{computing} of {learners} learners compute (owner.combine sync: {rounds} rounds in "
-        "flight x {per_round} learners per round); the others are spares that add no speed: "
+        "{computing} of {learners} learners compute (owner.combine sync: rounds_in_flight "
+        "{rounds} x learners_per_round {per_round}); the others are spares that add no speed: "
         "raise owner.learners_per_round, or use owner.combine allreduce (docs/scaling.md)"
     ),
 }
