@@ -60,11 +60,16 @@ def restore_replay(path: Path, role: BufferRole, key: str) -> str | None:
             raise CheckpointError(f"{path}: transitions of another env config")
         arrays = {name: state["arrays"][name].numpy() for name in ARRAYS}
         _check_shapes(path, role, arrays)
+        sampled = int(state["sampled"])
         role.replay.restore({**arrays, "cursor": state["cursor"], "inserted": state["inserted"]})
-        role.sampled = int(state["sampled"])
+        role.sampled = sampled
     except (CheckpointError, KeyError, TypeError, ValueError, AttributeError) as exc:
+        role.replay.size = role.replay.cursor = role.replay.inserted = 0  # nothing half-read
         aside = path.with_name(path.name + ".unused")
-        path.replace(aside)
+        try:
+            path.replace(aside)
+        except OSError as moved:
+            return f"{exc}; cannot set it aside ({moved.strerror}), starting empty"
         return f"{exc}; set aside as {aside.name}, starting empty"
     return f"restored {len(role.replay):,} transitions from {path}"
 
